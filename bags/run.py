@@ -2,7 +2,7 @@
 
 Reads the bag in log-time order, pairs each colour image with its depth (same stamp within
 ``slop``), camera_info and pose (SE(3) interpolation, as the node does), and feeds every frame
-to the same :class:`~tgsformer_core.pipeline.MappingPipeline` the node runs, with no drops: the
+to the same :class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs, with no drops: the
 result is deterministic and is what the node publishes when it keeps up. When the bag was
 converted from a dataset with ground truth (``/tgsformer/meta``), the final map is scored with
 the embodied protocol (global grid, voxels observed at least once).
@@ -182,7 +182,7 @@ def run_bag(
 ) -> RunReport:
     """Run the pipeline over every frame of ``bag``; score the final map when ground truth exists."""
     from bags.convert import frame_id_for_stamp, read_bag_meta
-    from tgsformer_core.pipeline import MappingPipeline
+    from tgsformer_core.runtime.pipeline import MappingPipeline
 
     bag = Path(bag)
     if pipeline is None:
@@ -229,8 +229,8 @@ def run_bag(
     if bar is not None:
         bar.close()
     if gt is not None and observed is not None:
-        from tgsformer_core.evaluate import score_global
-        from tgsformer_core.metrics import SSCMetrics
+        from tgsformer_core.evaluation.evaluate import score_global
+        from tgsformer_core.evaluation.metrics import SSCMetrics
 
         metrics = SSCMetrics()
         labels, grid, _ = gt
@@ -260,16 +260,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tgsformer_core.metrics import format_table
+    from tgsformer_core.evaluation.metrics import format_table
 
     args = build_parser().parse_args(argv)
     viz = None
     if args.rerun:
-        from tgsformer_core.visualize import RerunVisualizer
+        from tgsformer_core.viz import RerunVisualizer
 
         viz = RerunVisualizer(app_id="tgsformer_run", sink="save", path=args.rerun)
     try:
-        from tgsformer_core.pipeline import MappingPipeline
+        from tgsformer_core.runtime.pipeline import MappingPipeline
 
         pipeline = MappingPipeline.from_checkpoint(args.checkpoint, device=args.device)
         report = run_bag(

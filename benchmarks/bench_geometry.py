@@ -41,9 +41,9 @@ for _p in (str(_HERE.parent), str(_HERE)):  # the repo root (tgsformer_core) and
 import torch  # noqa: E402
 from torch import Tensor  # noqa: E402
 
-from tgsformer_core.gaussians import GaussianSet, covariance, normalize_quat  # noqa: E402
-from tgsformer_core.grid import VoxelGrid  # noqa: E402
-from tgsformer_core.splat import AG_CLAMP_EPS, splat_to_grid  # noqa: E402
+from tgsformer_core.geometry.gaussians import GaussianSet, covariance, normalize_quat  # noqa: E402
+from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
+from tgsformer_core.geometry.splat import AG_CLAMP_EPS, splat_to_grid  # noqa: E402
 
 Row = dict  # keys: case, baseline, fast, ratio, notes
 
@@ -94,7 +94,7 @@ def naive_pair_count(gs: GaussianSet, grid: VoxelGrid, radius_sigma: float = 3.0
 def fast_pair_count(gs: GaussianSet, grid: VoxelGrid, radius_sigma: float = 3.0) -> int:
     """(Gaussian, voxel) pairs the fast path evaluates and scatters: the evaluated pairs inside the
     grid plus the 1e-3-voxel float-slack shell (about 0.1% more)."""
-    from tgsformer_core import splat as S
+    from tgsformer_core.geometry import splat as S
 
     with torch.no_grad():
         terms = S._gaussian_terms(gs, radius_sigma)

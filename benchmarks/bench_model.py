@@ -23,10 +23,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tgsformer_core.config import apply_overrides, load_preset  # noqa: E402
-from tgsformer_core.frame import Frame  # noqa: E402
-from tgsformer_core.gaussians import GaussianSet, normalize_quat  # noqa: E402
-from tgsformer_core.grid import VoxelGrid  # noqa: E402
+from tgsformer_core.models.config import apply_overrides, load_preset  # noqa: E402
+from tgsformer_core.mapping.frame import Frame  # noqa: E402
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat  # noqa: E402
+from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
 from tgsformer_core.models import TGSFormer  # noqa: E402
 
 STAGES = ("encoder", "depth", "lifter", "gse", "memory_query", "dte", "cavf", "memory_update", "splat", "total")

@@ -45,7 +45,7 @@ if str(_HERE.parent) not in sys.path:
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from tgsformer_core.visualize import RerunVisualizer  # noqa: E402
+from tgsformer_core.viz import RerunVisualizer  # noqa: E402
 
 H, W = 240, 320
 N_LOCAL = 3_000

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from tgsformer_core.classes import PALETTE
-from tgsformer_core.config import TGSFormerConfig, apply_overrides, load_preset
-from tgsformer_core.frame import Frame
-from tgsformer_core.grid import VoxelGrid
+from tgsformer_core.models.config import TGSFormerConfig, apply_overrides, load_preset
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.geometry.grid import VoxelGrid
 
 FLOOR, WALL, FURNITURE = 2, 3, 10
 WALL_Y = 3.0

@@ -20,9 +20,9 @@ def bag(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def pipeline():
-    from tgsformer_core.config import load_preset
+    from tgsformer_core.models.config import load_preset
     from tgsformer_core.models.tgsformer import TGSFormer
-    from tgsformer_core.pipeline import MappingPipeline
+    from tgsformer_core.runtime.pipeline import MappingPipeline
 
     torch.manual_seed(0)
     return MappingPipeline(TGSFormer(load_preset("tiny")).eval())

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
-from tgsformer_core._torch_impl import voxel_fusion_reference
-from tgsformer_core.cavf import VoxelFusion, pack_keys, unpack_keys, voxel_fusion
-from tgsformer_core.gaussians import GaussianSet, normalize_quat
+from tgsformer_core.geometry._torch_impl import voxel_fusion_reference
+from tgsformer_core.geometry.cavf import VoxelFusion, pack_keys, unpack_keys, voxel_fusion
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
 
 ATTRS = ("means", "scales", "rotations", "opacities", "sem_logits", "features")
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX, N_CLASSES, PALETTE, class_name
-from tgsformer_core.confidence import primitive_confidence, semantic_entropy
-from tgsformer_core.gaussians import (
+from tgsformer_core.geometry.confidence import primitive_confidence, semantic_entropy
+from tgsformer_core.geometry.gaussians import (
     GaussianSet,
     covariance,
     inverse_covariance,
@@ -16,7 +16,7 @@ from tgsformer_core.gaussians import (
     quat_to_rotmat,
     rotmat_to_quat,
 )
-from tgsformer_core.grid import VoxelGrid
+from tgsformer_core.geometry.grid import VoxelGrid
 
 
 def random_set(n: int, d: int = 4, seed: int = 0) -> GaussianSet:

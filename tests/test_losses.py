@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tgsformer_core.classes import IGNORE_INDEX, N_CLASSES
-from tgsformer_core.losses import (
+from tgsformer_core.training.losses import (
     LossConfig,
     SSCLoss,
     focal_loss,

@@ -8,12 +8,12 @@ import os
 import pytest
 import torch
 
-from tgsformer_core import memory as memory_module
-from tgsformer_core._torch_impl import voxel_fusion_reference
-from tgsformer_core.cavf import voxel_fusion
-from tgsformer_core.confidence import primitive_confidence
-from tgsformer_core.gaussians import GaussianSet, normalize_quat, quat_to_rotmat
-from tgsformer_core.memory import GaussianMemory
+from tgsformer_core.mapping import memory as memory_module
+from tgsformer_core.geometry._torch_impl import voxel_fusion_reference
+from tgsformer_core.geometry.cavf import voxel_fusion
+from tgsformer_core.geometry.confidence import primitive_confidence
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_to_rotmat
+from tgsformer_core.mapping.memory import GaussianMemory
 
 VOX = 0.12
 HW = (48, 64)
@@ -390,7 +390,7 @@ def test_cuda_query_and_update_match_cpu():
 
 def test_accumulating_memory_keeps_every_primitive(tmp_path):
     """fuse=False (the no-CAVF / TGSFormer-C baselines): nothing merges, size grows per insert."""
-    from tgsformer_core.gaussians import normalize_quat
+    from tgsformer_core.geometry.gaussians import normalize_quat
 
     g = torch.Generator().manual_seed(5)
     n = 50

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from tgsformer_core.classes import CLASS_NAMES
-from tgsformer_core.grid import VoxelGrid
-from tgsformer_core.metrics import SSCMetrics, format_table, fov_mask
+from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.evaluation.metrics import SSCMetrics, format_table, fov_mask
 
 
 def test_hand_computed_small_case():
@@ -198,7 +198,7 @@ def test_fov_mask_matches_per_voxel_loop():
     grid = VoxelGrid((-1.0, -1.0, 0.0), 0.2, (10, 9, 8))
     K = torch.tensor([[30.0, 0.0, 20.0], [0.0, 30.0, 15.0], [0.0, 0.0, 1.0]])
     g = torch.Generator().manual_seed(4)
-    from tgsformer_core.gaussians import normalize_quat, quat_to_rotmat
+    from tgsformer_core.geometry.gaussians import normalize_quat, quat_to_rotmat
 
     for _ in range(3):
         T = torch.eye(4)

@@ -7,8 +7,8 @@ import pytest
 import torch
 from safetensors import safe_open
 
-import tgsformer_core.checkpoint as ckpt
-from tgsformer_core.checkpoint import CheckpointError, load_checkpoint, load_metadata, load_weights, save_checkpoint, shipped_checkpoint
+import tgsformer_core.models.checkpoint as ckpt
+from tgsformer_core.models.checkpoint import CheckpointError, load_checkpoint, load_metadata, load_weights, save_checkpoint, shipped_checkpoint
 from tgsformer_core.models import TGSFormer
 
 from _model_fixtures import random_frame, small_tiny_config

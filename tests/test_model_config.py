@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from tgsformer_core.config import (
+from tgsformer_core.models.config import (
     ConfigError,
     TGSFormerConfig,
     apply_overrides,
@@ -95,7 +95,7 @@ def test_every_field_is_documented():
     """Each config field has a docstring right under it (checked in the source)."""
     import inspect
 
-    import tgsformer_core.config as C
+    import tgsformer_core.models.config as C
 
     for cls in (C.ImageEncoderConfig, C.DepthPriorConfig, C.LifterConfig, C.EncoderBlockConfig, C.TemporalConfig, C.FusionConfig, C.MemoryConfig, C.SplatConfig, TGSFormerConfig):
         body = inspect.getsource(cls)

@@ -7,8 +7,8 @@ import pytest
 import torch
 from torch.testing import assert_close
 
-from tgsformer_core.config import DepthPriorConfig, EncoderBlockConfig, ImageEncoderConfig, LifterConfig, TemporalConfig
-from tgsformer_core.gaussians import GaussianSet, normalize_quat, quat_multiply, quat_to_rotmat, rotmat_to_quat
+from tgsformer_core.models.config import DepthPriorConfig, EncoderBlockConfig, ImageEncoderConfig, LifterConfig, TemporalConfig
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_multiply, quat_to_rotmat, rotmat_to_quat
 from tgsformer_core.models import encoder_block as eb
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, DeformableAggregation, SparseSelfEncoding, neighbour_table

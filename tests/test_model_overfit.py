@@ -4,8 +4,8 @@ for exactly which voxels are scored: visible-surface voxels and observed free sp
 import pytest
 import torch
 
-from tgsformer_core.config import load_preset
-from tgsformer_core.losses import LossConfig, ssc_loss
+from tgsformer_core.models.config import load_preset
+from tgsformer_core.training.losses import LossConfig, ssc_loss
 from tgsformer_core.models import TGSFormer
 
 from _model_fixtures import synthetic_frame

@@ -3,7 +3,7 @@ and runs one frame on CPU. About 30 s on 2 loaded CPU cores (build ~5 s, forward
 
 import torch
 
-from tgsformer_core.config import apply_overrides, load_preset
+from tgsformer_core.models.config import apply_overrides, load_preset
 from tgsformer_core.models import TGSFormer
 
 from _model_fixtures import random_frame

@@ -5,9 +5,9 @@ import pytest
 import torch
 from torch.testing import assert_close
 
-from tgsformer_core.frame import Frame
-from tgsformer_core.gaussians import GaussianSet
-from tgsformer_core.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.geometry.gaussians import GaussianSet
+from tgsformer_core.geometry.grid import VoxelGrid
 from tgsformer_core.models import TGSFormer
 
 from _model_fixtures import camera_pose, random_frame, scene_grid, small_tiny_config, synthetic_frame

@@ -35,8 +35,8 @@ def scene(tmp_path_factory):
     import torch
 
     from bags.convert import convert_sequence
-    from tgsformer_core.checkpoint import save_checkpoint
-    from tgsformer_core.config import load_preset
+    from tgsformer_core.models.checkpoint import save_checkpoint
+    from tgsformer_core.models.config import load_preset
     from tgsformer_core.data.synthetic import generate_dataset
     from tgsformer_core.models.tgsformer import TGSFormer
 
@@ -152,7 +152,7 @@ def test_node_output_equals_offline_run(scene, played):
     import torch
 
     from bags.run import run_bag
-    from tgsformer_core.pipeline import MappingPipeline
+    from tgsformer_core.runtime.pipeline import MappingPipeline
 
     torch.set_num_threads(1)
     pipeline = MappingPipeline.from_checkpoint(scene["ckpt"])
@@ -174,7 +174,7 @@ def test_node_output_equals_offline_run(scene, played):
 def test_services_save_and_reset(scene, played, ros):
     from std_srvs.srv import Trigger
 
-    from tgsformer_core.memory import GaussianMemory
+    from tgsformer_core.mapping.memory import GaussianMemory
 
     node, _ = ros
     diag = played["diag"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tgsformer_core.checkpoint import load_checkpoint, load_metadata, shipped_checkpoint
+from tgsformer_core.models.checkpoint import load_checkpoint, load_metadata, shipped_checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -36,7 +36,7 @@ def test_shipped_checkpoint_loads_with_its_config():
 def test_shipped_checkpoint_reaches_half_iou_on_a_fresh_room(fresh_room):
     from tgsformer_core.data.embodied import EmbodiedScanNetDataset
     from tgsformer_core.data.occscannet import OccScanNetDataset
-    from tgsformer_core.evaluate import evaluate_embodied, evaluate_local
+    from tgsformer_core.evaluation.evaluate import evaluate_embodied, evaluate_local
 
     torch.set_num_threads(2)
     model, cfg = load_checkpoint(shipped_checkpoint("tiny"))

@@ -1,4 +1,4 @@
-"""Fast Gaussian-to-voxel splatting (``tgsformer_core.splat``) vs the brute-force reference.
+"""Fast Gaussian-to-voxel splatting (``tgsformer_core.geometry.splat``) vs the brute-force reference.
 
 Most comparisons run in float64: there the fast path and ``splat_reference`` differ only by
 float summation order (and a different but algebraically identical evaluation of the
@@ -13,10 +13,10 @@ import math
 import pytest
 import torch
 
-from tgsformer_core._torch_impl import splat_reference
-from tgsformer_core.gaussians import GaussianSet, normalize_quat
-from tgsformer_core.grid import VoxelGrid
-from tgsformer_core.splat import AG_CLAMP_EPS, _budget_chunks, splat_gaussians, splat_to_grid
+from tgsformer_core.geometry._torch_impl import splat_reference
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
+from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.geometry.splat import AG_CLAMP_EPS, _budget_chunks, splat_gaussians, splat_to_grid
 
 F64 = torch.float64
 GRID = VoxelGrid((-0.31, 0.17, -0.05), 0.08, (9, 10, 7))
@@ -312,7 +312,7 @@ def test_cuda_matches_cpu():
 
 
 def test_chunks_bound_the_pairs_evaluated_at_once(monkeypatch):
-    from tgsformer_core import splat as splat_mod
+    from tgsformer_core.geometry import splat as splat_mod
 
     sizes = []
     inner = splat_mod._splat_columns

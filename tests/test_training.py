@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from tgsformer_core.run_log import read_csv
-from tgsformer_core.train import TrainConfig, lr_factor, train
+from tgsformer_core.training.run_log import read_csv
+from tgsformer_core.training.train import TrainConfig, lr_factor, train
 
 pytestmark = pytest.mark.slow
 
@@ -60,7 +60,7 @@ def test_resume_gives_the_same_next_loss(data, tmp_path):
 
 
 def test_stage2_trains_only_the_dte(data, tmp_path):
-    from tgsformer_core.checkpoint import load_checkpoint
+    from tgsformer_core.models.checkpoint import load_checkpoint
 
     s1 = tmp_path / "s1"
     train(small(data, s1, steps=2))
@@ -82,11 +82,11 @@ def _torchrun(args: list[str], nproc: int, cwd: Path, timeout: int = 600) -> sub
 
 def test_torchrun_two_processes_train_and_evaluate_like_one(data, tmp_path):
     run = tmp_path / "ddp"
-    r = _torchrun(["-m", "tgsformer_core.train", "--data", str(data), "--out", str(run), "--steps", "2", "--batch-size", "1", "--log-every", "1", "--no-progress", "--threads", "1"], 2, tmp_path)
+    r = _torchrun(["-m", "tgsformer_core.training.train", "--data", str(data), "--out", str(run), "--steps", "2", "--batch-size", "1", "--log-every", "1", "--no-progress", "--threads", "1"], 2, tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     ckpt = run / "checkpoint"
     assert (ckpt / "model.safetensors").is_file()
-    ev = ["-m", "tgsformer_core.evaluate", "--data", str(data), "--checkpoint", str(ckpt), "--protocol", "both", "--max-frames", "3", "--no-progress"]
+    ev = ["-m", "tgsformer_core.evaluation.evaluate", "--data", str(data), "--checkpoint", str(ckpt), "--protocol", "both", "--max-frames", "3", "--no-progress"]
     r2 = _torchrun(ev + ["--out", str(tmp_path / "ev2")], 2, tmp_path)
     assert r2.returncode == 0, r2.stdout[-3000:] + r2.stderr[-3000:]
     r1 = subprocess.run([sys.executable, *ev, "--out", str(tmp_path / "ev1")], capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"))

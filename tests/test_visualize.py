@@ -17,10 +17,10 @@ import torch
 rr = pytest.importorskip("rerun")
 pa = pytest.importorskip("pyarrow")
 
-from tgsformer_core import visualize as vis  # noqa: E402
+from tgsformer_core.viz import rerun_sink as vis  # noqa: E402
 from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX, PALETTE  # noqa: E402
-from tgsformer_core.grid import VoxelGrid  # noqa: E402
-from tgsformer_core.visualize import RerunVisualizer, occupied_voxels, subsample_indices  # noqa: E402
+from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
+from tgsformer_core.viz import RerunVisualizer, occupied_voxels, subsample_indices  # noqa: E402
 
 H, W = 24, 32
 STAMP0_NS = 1_700_000_000_123_456_789  # odd nanoseconds: sensor_time must survive exactly
@@ -355,7 +355,7 @@ def test_occupied_voxels_empty_and_errors():
 
 
 def test_import_core_does_not_load_rerun():
-    code = "import sys, tgsformer_core, tgsformer_core.visualize\nprint(sorted(m for m in sys.modules if m.split('.')[0] in ('rerun', 'rerun_bindings')))"
+    code = "import sys, tgsformer_core, tgsformer_core.viz\nprint(sorted(m for m in sys.modules if m.split('.')[0] in ('rerun', 'rerun_bindings')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[1])
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"

@@ -88,9 +88,9 @@ def score_saved_map(map_path: Path, global_pkl: Path) -> dict[str, Any]:
     import torch
 
     from tgsformer_core.data.embodied import load_global_package
-    from tgsformer_core.evaluate import score_global
-    from tgsformer_core.memory import GaussianMemory
-    from tgsformer_core.metrics import SSCMetrics
+    from tgsformer_core.evaluation.evaluate import score_global
+    from tgsformer_core.mapping.memory import GaussianMemory
+    from tgsformer_core.evaluation.metrics import SSCMetrics
 
     frames_dir = next((global_pkl.parent.parent / "streme_occ_new_package").glob("*/"), None)
     labels, grid, masks = load_global_package(global_pkl, frames_dir=frames_dir)
@@ -108,7 +108,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     from rclpy.executors import SingleThreadedExecutor
 
     from bags.play import BagPlayer
-    from tgsformer_core.metrics import format_table
+    from tgsformer_core.evaluation.metrics import format_table
 
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
@@ -206,7 +206,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     scored = score_saved_map(map_path, global_pkl)
     result.update({"iou": scored["metrics"]["iou"], "miou": scored["metrics"]["miou"], "memory_primitives": scored["memory_primitives"], "memory_mb": scored["memory_bytes"] / 2**20, "rrd": str(rrd), "seconds": time.monotonic() - t_start})
     try:
-        from tgsformer_core.visualize import render_preview_from_rrd
+        from tgsformer_core.viz import render_preview_from_rrd
 
         result["preview_png"] = str(render_preview_from_rrd(rrd, out / "preview.png", f"tgsformer demo: IoU {100 * result['iou']:.1f}, mIoU {100 * result['miou']:.1f} (embodied protocol)"))
     except Exception as e:  # a picture is a nicety; the demo's result stands without it

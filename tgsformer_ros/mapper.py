@@ -83,7 +83,7 @@ class MapperNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         if pipeline is None:
-            from tgsformer_core.pipeline import MappingPipeline
+            from tgsformer_core.runtime.pipeline import MappingPipeline
 
             pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
         self.pipeline = pipeline
@@ -436,7 +436,7 @@ class MapperNode(Node):
         return c, lab, conf, 0.08
 
     def _make_visualizer(self, spec: str):
-        from tgsformer_core.visualize import RerunVisualizer
+        from tgsformer_core.viz import RerunVisualizer
 
         if spec.startswith("save:"):
             return RerunVisualizer(app_id="tgsformer_mapper", sink="save", path=spec[5:], log_gaussians=self.cfg.publish_gaussians)

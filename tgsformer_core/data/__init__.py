@@ -6,11 +6,11 @@ Modules: :mod:`.occscannet` (per frame), :mod:`.embodied` (per scene), :mod:`.te
 ``python -m tgsformer_core.data.synthetic``). Format facts live in :mod:`._formats`.
 """
 
-from ._io import DataError
-from .augment import PhotometricConfig, photometric_augment
-from .embodied import EmbodiedScanNetDataset, global_grid
-from .occscannet import OccScanNetDataset, collate_frames, frame_from_batch
-from .temporal import TemporalWindowSampler, pad_window
+from tgsformer_core.data._io import DataError
+from tgsformer_core.data.augment import PhotometricConfig, photometric_augment
+from tgsformer_core.data.embodied import EmbodiedScanNetDataset, global_grid
+from tgsformer_core.data.occscannet import OccScanNetDataset, collate_frames, frame_from_batch
+from tgsformer_core.data.temporal import TemporalWindowSampler, pad_window
 
 __all__ = [
     "DataError",

@@ -16,9 +16,9 @@ import torch.nn.functional as F
 from PIL import Image
 from torch import Tensor
 
-from ..classes import IGNORE_INDEX, N_CLASSES
-from ._camera import grid_fov_mask, scale_intrinsics
-from ._formats import LOCAL_DIMS, VOXEL_SIZE_M, target_to_xyz
+from tgsformer_core.classes import IGNORE_INDEX, N_CLASSES
+from tgsformer_core.data._camera import grid_fov_mask, scale_intrinsics
+from tgsformer_core.data._formats import LOCAL_DIMS, VOXEL_SIZE_M, target_to_xyz
 
 
 class DataError(ValueError):

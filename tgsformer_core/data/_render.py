@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._scene import (
+from tgsformer_core.data._scene import (
     CEILING,
     FLOOR,
     PATTERN_CHECKER,

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._camera import look_rotation, pose_matrix
-from ._scene import Room
+from tgsformer_core.data._camera import look_rotation, pose_matrix
+from tgsformer_core.data._scene import Room
 
 
 class _FreeMap:

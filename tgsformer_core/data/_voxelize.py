@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..classes import EMPTY, IGNORE_INDEX
-from ._scene import PAINT_PRIORITY, BoxSet, Room
+from tgsformer_core.classes import EMPTY, IGNORE_INDEX
+from tgsformer_core.data._scene import PAINT_PRIORITY, BoxSet, Room
 
 
 def _paint(labels: np.ndarray, origin: np.ndarray, voxel: float, boxes: BoxSet, order: np.ndarray) -> None:

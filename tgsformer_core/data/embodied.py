@@ -35,8 +35,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ._formats import VOXEL_SIZE_M, embodied_list_name, embodied_phase, resolve_embodied_root, resolve_occ_root, stream_pkl_relpath
-from ._io import DataError, check_labels, load_frame, n_occupied, read_pickle, require
+from tgsformer_core.data._formats import VOXEL_SIZE_M, embodied_list_name, embodied_phase, resolve_embodied_root, resolve_occ_root, stream_pkl_relpath
+from tgsformer_core.data._io import DataError, check_labels, load_frame, n_occupied, read_pickle, require
 
 log = logging.getLogger("tgsformer.data")
 
@@ -223,7 +223,7 @@ def load_global_package(global_pkl: str | Path, frames_dir: str | Path | None = 
         stem (``"00010"``) to its ``mask_in_global [X,Y,Z] bool`` read from ``frames_dir``
         (``<scene>_<stem>_new.pkl`` files; empty when ``frames_dir`` is None).
     """
-    from ..grid import VoxelGrid
+    from tgsformer_core.geometry.grid import VoxelGrid
 
     gpath = Path(global_pkl)
     pts, labels, _, perm, stems = _read_global(gpath)
@@ -240,7 +240,7 @@ def load_global_package(global_pkl: str | Path, frames_dir: str | Path | None = 
 
 
 def global_grid(item: dict[str, Any]):
-    """The :class:`~tgsformer_core.grid.VoxelGrid` of a scene item's global arrays."""
-    from ..grid import VoxelGrid
+    """The :class:`~tgsformer_core.geometry.grid.VoxelGrid` of a scene item's global arrays."""
+    from tgsformer_core.geometry.grid import VoxelGrid
 
     return VoxelGrid(item["global_origin"].tolist(), float(item["voxel_size_m"]), tuple(item["global_labels"].shape))

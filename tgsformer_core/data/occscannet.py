@@ -35,9 +35,9 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from ..frame import Frame
-from ._formats import OCC_LIST_CANDIDATES, resolve_occ_root
-from ._io import DataError, load_frame, n_occupied
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.data._formats import OCC_LIST_CANDIDATES, resolve_occ_root
+from tgsformer_core.data._io import DataError, load_frame, n_occupied
 
 log = logging.getLogger("tgsformer.data")
 
@@ -207,7 +207,7 @@ class OccScanNetDataset(Dataset):
                 self._report(i, e)
                 continue
             if self.augment:
-                from .augment import photometric_augment
+                from tgsformer_core.data.augment import photometric_augment
 
                 g = torch.Generator().manual_seed(((self.seed * 1_000_003 + self.epoch) * 1_000_033 + i) % (2**63))
                 item["image"] = photometric_augment(item["image"], generator=g)
@@ -233,7 +233,7 @@ def collate_frames(items: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def frame_from_batch(batch: dict[str, Any]) -> Frame:
-    """A :class:`~tgsformer_core.frame.Frame` from a collated batch (or a single item)."""
+    """A :class:`~tgsformer_core.mapping.frame.Frame` from a collated batch (or a single item)."""
     image = batch["image"]
     if image.dim() == 3:  # one uncollated item
         batch = collate_frames([batch])

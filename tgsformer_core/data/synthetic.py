@@ -61,9 +61,9 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ..classes import IGNORE_INDEX
-from ._camera import default_intrinsics, grid_fov_mask
-from ._formats import (
+from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.data._camera import default_intrinsics, grid_fov_mask
+from tgsformer_core.data._formats import (
     LOCAL_DIMS,
     STORED_TARGET_AXES,
     VOXEL_SIZE_M,
@@ -74,10 +74,10 @@ from ._formats import (
     stream_pkl_relpath,
     target_from_xyz,
 )
-from ._render import DepthModel, render_frame
-from ._scene import Room, build_room
-from ._trajectory import camera_trajectory
-from ._voxelize import voxelize_room
+from tgsformer_core.data._render import DepthModel, render_frame
+from tgsformer_core.data._scene import Room, build_room
+from tgsformer_core.data._trajectory import camera_trajectory
+from tgsformer_core.data._voxelize import voxelize_room
 
 SPLIT_IDS: dict[str, int] = {"train": 0, "val": 1}
 VAL_SCENE_OFFSET: int = 9000

@@ -4,6 +4,6 @@ Heavy third-party modules (transformers) are imported only when a component that
 built, so importing this package is cheap.
 """
 
-from .tgsformer import MonoOutput, StepOutput, TGSFormer
+from tgsformer_core.models.tgsformer import MonoOutput, StepOutput, TGSFormer
 
 __all__ = ["MonoOutput", "StepOutput", "TGSFormer"]

@@ -21,8 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..config import DepthPriorConfig
-from .image_encoder import IMAGENET_MEAN, IMAGENET_STD
+from tgsformer_core.models.config import DepthPriorConfig
+from tgsformer_core.models.image_encoder import IMAGENET_MEAN, IMAGENET_STD
 
 
 def sanitize_depth(depth: Tensor) -> Tensor:

@@ -33,11 +33,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..cavf import keys_in_packing_range, pack_keys, unpack_keys
-from ..classes import N_OCCUPIED_CLASSES
-from ..config import EncoderBlockConfig, LifterConfig
-from ..gaussians import GaussianSet, quat_multiply, quat_to_rotmat, rotmat_to_quat
-from .refine import RefinementHead, apply_refinement
+from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys
+from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.models.config import EncoderBlockConfig, LifterConfig
+from tgsformer_core.geometry.gaussians import GaussianSet, quat_multiply, quat_to_rotmat, rotmat_to_quat
+from tgsformer_core.models.refine import RefinementHead, apply_refinement
 
 NEIGHBOUR_OFFSETS = torch.tensor(list(itertools.product((-1, 0, 1), repeat=3)), dtype=torch.int64)
 """``[27, 3]`` voxel offsets of the 3x3x3 neighbourhood (index 13 is the voxel itself)."""

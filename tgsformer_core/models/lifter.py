@@ -26,9 +26,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..classes import N_OCCUPIED_CLASSES
-from ..config import LifterConfig
-from ..gaussians import GaussianSet, rotmat_to_quat
+from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.models.config import LifterConfig
+from tgsformer_core.geometry.gaussians import GaussianSet, rotmat_to_quat
 
 
 def sample_depth_grid(

@@ -21,8 +21,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..classes import N_OCCUPIED_CLASSES
-from ..gaussians import GaussianSet, normalize_quat, quat_multiply
+from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_multiply
 
 N_REFINE_OUTPUTS = 3 + 3 + 4 + 1 + N_OCCUPIED_CLASSES
 """Outputs of the refinement MLP: d_xyz, d_scale_logit, d_quat, d_opacity_logit, d_sem_logits."""

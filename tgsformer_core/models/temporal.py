@@ -22,10 +22,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..confidence import primitive_confidence
-from ..config import EncoderBlockConfig, LifterConfig, TemporalConfig
-from ..gaussians import GaussianSet
-from .encoder_block import CameraContext, GaussianEncoderBlock
+from tgsformer_core.geometry.confidence import primitive_confidence
+from tgsformer_core.models.config import EncoderBlockConfig, LifterConfig, TemporalConfig
+from tgsformer_core.geometry.gaussians import GaussianSet
+from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
 
 MODULATIONS = ("none", "q", "a", "v", "v+a")
 

@@ -20,18 +20,18 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-from ..cavf import voxel_fusion
-from ..confidence import primitive_confidence
-from ..config import TGSFormerConfig
-from ..frame import Frame
-from ..gaussians import GaussianSet
-from ..grid import VoxelGrid
-from ..splat import splat_to_grid
-from .depth_prior import DepthPrior
-from .encoder_block import CameraContext, GaussianEncoderBlock
-from .image_encoder import ImageEncoder
-from .lifter import GaussianLifter
-from .temporal import DualTemporalEncoder
+from tgsformer_core.geometry.cavf import voxel_fusion
+from tgsformer_core.geometry.confidence import primitive_confidence
+from tgsformer_core.models.config import TGSFormerConfig
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.geometry.gaussians import GaussianSet
+from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.geometry.splat import splat_to_grid
+from tgsformer_core.models.depth_prior import DepthPrior
+from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
+from tgsformer_core.models.image_encoder import ImageEncoder
+from tgsformer_core.models.lifter import GaussianLifter
+from tgsformer_core.models.temporal import DualTemporalEncoder
 
 
 @dataclass
@@ -222,7 +222,7 @@ class TGSFormer(nn.Module):
         accumulating one (``fuse=False``) for the variants that keep every primitive."""
         p = next(self.parameters())
         device = p.device if device is None else device
-        from ..memory import GaussianMemory
+        from tgsformer_core.mapping.memory import GaussianMemory
 
         f = self.cfg.fusion
         fuse = self.cfg.variant not in ("tgsformer_c", "no_cavf")

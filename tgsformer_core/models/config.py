@@ -1,7 +1,7 @@
 """Typed configuration of the TGSFormer network: one dataclass per component.
 
 Every field is documented right under it. ``TGSFormerConfig`` nests all of them; presets live in
-``tgsformer_core/presets/<name>.yaml`` and are read by :func:`load_preset`. YAML / dict loading
+``tgsformer_core/models/presets/<name>.yaml`` and are read by :func:`load_preset`. YAML / dict loading
 rejects unknown keys (naming the key and its section) and validates every value, raising
 ``ValueError`` with the field, the expected and the actual value.
 
@@ -355,7 +355,7 @@ class TGSFormerConfig:
         self.image_hw = _int_tuple(o, "image_hw", self.image_hw, 2)
         if not isinstance(self.embed_dim, int) or self.embed_dim <= 0:
             raise ConfigError(f"{o}.embed_dim: expected a positive int, got {self.embed_dim!r}")
-        from .classes import N_CLASSES
+        from tgsformer_core.classes import N_CLASSES
 
         if self.n_classes != N_CLASSES:
             raise ConfigError(f"{o}.n_classes: expected {N_CLASSES} (GaussianSet carries {N_CLASSES - 1} logits), got {self.n_classes!r}")
@@ -460,7 +460,7 @@ def available_presets() -> list[str]:
 
 
 def load_preset(name: str) -> TGSFormerConfig:
-    """The built-in preset ``tgsformer_core/presets/<name>.yaml`` ('paper' or 'tiny')."""
+    """The built-in preset ``tgsformer_core/models/presets/<name>.yaml`` ('paper' or 'tiny')."""
     path = PRESET_DIR / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError(f"preset: expected one of {available_presets()}, got {name!r}")

@@ -12,7 +12,7 @@ import math
 import torch
 from torch import Tensor
 
-from .gaussians import GaussianSet, covariance, normalize_quat
+from tgsformer_core.geometry.gaussians import GaussianSet, covariance, normalize_quat
 
 
 def splat_reference(gs: GaussianSet, points: Tensor, radius_sigma: float = 3.0) -> Tensor:

@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .classes import IGNORE_INDEX
-from .frame import Frame
-from .grid import VoxelGrid
+from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.geometry.grid import VoxelGrid
 
 LOCAL_DIMS = (60, 60, 36)
 """Occ-ScanNet's local box: 4.8 x 4.8 x 2.88 m at 0.08 m."""
@@ -105,7 +105,7 @@ class MappingPipeline:
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path | None = None, device: str = "cpu", preset: str = "tiny", **kw) -> "MappingPipeline":
         """Load ``checkpoint`` (default: the model shipped in the package)."""
-        from .checkpoint import load_checkpoint, shipped_checkpoint
+        from tgsformer_core.models.checkpoint import load_checkpoint, shipped_checkpoint
 
         path = checkpoint or shipped_checkpoint(preset)
         model, _ = load_checkpoint(path, device=device)
@@ -133,8 +133,8 @@ class MappingPipeline:
             depth_m: ``[Hd, Wd] float32`` metres (0 / NaN invalid), registered to ``rgb`` (same
                 field of view); resized with nearest neighbour.
         """
-        from .data._camera import scale_intrinsics
-        from .data._io import resize_depth_nearest, resize_rgb
+        from tgsformer_core.data._camera import scale_intrinsics
+        from tgsformer_core.data._io import resize_depth_nearest, resize_rgb
 
         H, W = self.image_hw
         if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -190,7 +190,7 @@ class MappingPipeline:
         Returns ``(centers [M,3], labels [M], confidences [M], grid)``; empty arrays and ``None``
         when the memory is empty.
         """
-        from .splat import splat_to_grid
+        from tgsformer_core.geometry.splat import splat_to_grid
 
         gs = self.memory.all()
         if len(gs) == 0:
@@ -211,7 +211,7 @@ class MappingPipeline:
         self.memory.save(path)
 
     def load_map(self, path: str | Path) -> None:
-        from .memory import GaussianMemory
+        from tgsformer_core.mapping.memory import GaussianMemory
 
         loaded = GaussianMemory.load(path, device=self.device)
         if loaded.feature_dim != self.memory.feature_dim:

@@ -21,12 +21,12 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from torch import nn
 
-from .config import TGSFormerConfig, config_from_yaml, config_to_yaml
+from tgsformer_core.models.config import TGSFormerConfig, config_from_yaml, config_to_yaml
 
 WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.yaml"
 METADATA_NAME = "metadata.json"
-SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 """Where checkpoints shipped with the package live (``<preset>/model.safetensors``)."""
 
 
@@ -85,7 +85,7 @@ def load_weights(model: nn.Module, path: str | Path, strict: bool = True) -> Non
 
 def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> tuple[nn.Module, TGSFormerConfig]:
     """Build the model from the checkpoint's ``config.yaml``, load its weights (strict); eval mode."""
-    from .models.tgsformer import TGSFormer
+    from tgsformer_core.models.tgsformer import TGSFormer
 
     wp = _weights_path(path)
     cp = wp.parent / CONFIG_NAME
@@ -119,7 +119,7 @@ def shipped_checkpoint(preset: str = "tiny") -> Path:
 def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.device | str):
     """A model built from ``cfg`` carrying ``model``'s weights. A variant without some module
     (TGSFormer-C has no DTE) drops those weights; any other mismatch is an error."""
-    from .models.tgsformer import TGSFormer
+    from tgsformer_core.models.tgsformer import TGSFormer
 
     new = TGSFormer(cfg).to(device)
     missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
@@ -132,8 +132,8 @@ def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.de
 def model_from(checkpoint: str | Path | None, preset: str, overrides: dict[str, Any] | None, device: torch.device | str):
     """``(model, cfg)`` from a checkpoint (weights kept, config overridden) or, without one, a
     randomly initialised model of ``preset`` with ``overrides`` (dotted keys)."""
-    from .config import apply_overrides, load_preset
-    from .models.tgsformer import TGSFormer
+    from tgsformer_core.models.config import apply_overrides, load_preset
+    from tgsformer_core.models.tgsformer import TGSFormer
 
     if checkpoint:
         model, cfg = load_checkpoint(checkpoint, device=device)

@@ -18,7 +18,7 @@ from typing import Iterable, Sequence
 import torch
 from torch import Tensor
 
-from .classes import N_OCCUPIED_CLASSES
+from tgsformer_core.classes import N_OCCUPIED_CLASSES
 
 UNIT_QUAT_TOL = 1e-3
 """Largest accepted deviation of ``|q|`` from 1 where unit quaternions are required."""

@@ -25,9 +25,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from .camera import check_image_hw, in_frustum
-from .classes import CLASS_NAMES, IGNORE_INDEX, N_CLASSES
-from .grid import VoxelGrid
+from tgsformer_core.geometry.camera import check_image_hw, in_frustum
+from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX, N_CLASSES
+from tgsformer_core.geometry.grid import VoxelGrid
 
 AbsentClassIoU = Literal["zero", "nan"]
 

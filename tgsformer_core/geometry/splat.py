@@ -8,7 +8,7 @@ For a query point ``x`` and the Gaussians ``i`` whose Mahalanobis distance to ``
     out(x)   = [1 - alpha(x), alpha(x) * e(x)]       # [C = 12], sums to 1
 
 Rows with no Gaussian in range are ``[1, 0, ..., 0]``. The brute-force ground truth is
-:func:`tgsformer_core._torch_impl.splat_reference`; the functions here agree with it up to the
+:func:`tgsformer_core.geometry._torch_impl.splat_reference`; the functions here agree with it up to the
 clamp below and float rounding.
 
 How the grid path (:func:`splat_to_grid`) avoids the all-pairs cost. With ``d = x - mu`` the
@@ -57,8 +57,8 @@ from dataclasses import dataclass, fields
 import torch
 from torch import Tensor
 
-from .gaussians import GaussianSet, covariance
-from .grid import VoxelGrid
+from tgsformer_core.geometry.gaussians import GaussianSet, covariance
+from tgsformer_core.geometry.grid import VoxelGrid
 
 AG_CLAMP_EPS = 1e-6
 """``a * g`` is clamped to ``1 - AG_CLAMP_EPS`` before ``log1p(-a g)``."""

@@ -19,7 +19,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-from .gaussians import GaussianSet, normalize_quat
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
 
 KEY_BITS = 21
 """Bits per axis of a packed voxel key; keys must lie in ``[-2**20, 2**20)`` per axis."""

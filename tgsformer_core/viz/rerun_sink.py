@@ -24,22 +24,26 @@ Dimension letters: N Gaussians, M voxels, C classes (12, index 0 = empty), H, W 
 
 from __future__ import annotations
 
-import ipaddress
 import logging
-import os
-import shutil
-import socket
-import subprocess
 import time
-import urllib.parse
 from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .classes import CLASS_NAMES, EMPTY, IGNORE_INDEX, N_CLASSES, PALETTE
-from .grid import VoxelGrid
+from tgsformer_core.classes import CLASS_NAMES, EMPTY, IGNORE_INDEX, N_CLASSES, PALETTE
+from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.viz._arrays import (
+    _check_shape,
+    _float_array,
+    _label_array,
+    _np,
+    _xyzw_from_wxyz,
+    occupied_voxels,
+    subsample_indices,
+)
+from tgsformer_core.viz.server import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, _ViewerServer, loopback_host
 
 _log = logging.getLogger(__name__)
 
@@ -67,234 +71,10 @@ LOCAL_BOXES_MAX: int = 50_000
 """Above this many occupied local voxels, ``world/local_occupancy`` is drawn as points (cheaper to
 log and render) instead of boxes."""
 
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
-_SERVER_START_TIMEOUT_S = 20.0
 _FLUSH_TIMEOUT_S = 30.0
 
 
-# --------------------------------------------------------------------------------------------
-# array helpers
-# --------------------------------------------------------------------------------------------
-def _np(name: str, x: Any) -> np.ndarray:
-    """numpy view of ``x`` (torch tensors are detached and moved to CPU; numpy is not copied)."""
-    if hasattr(x, "detach") and hasattr(x, "cpu"):
-        x = x.detach().cpu().numpy()
-    try:
-        return np.asarray(x)
-    except Exception as e:  # pragma: no cover - exotic inputs
-        raise ValueError(f"{name}: expected an array, got {type(x).__name__}") from e
 
-
-def _shape_str(shape: tuple) -> str:
-    return "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-
-
-def _check_shape(name: str, a: np.ndarray, shape: tuple) -> None:
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        raise ValueError(f"{name}: expected shape {_shape_str(shape)}, got {list(a.shape)}")
-
-
-def _float_array(name: str, x: Any, shape: tuple, finite: bool = True) -> np.ndarray:
-    a = _np(name, x)
-    _check_shape(name, a, shape)
-    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise ValueError(f"{name}: expected a real dtype, got {a.dtype}")
-    a = np.ascontiguousarray(a, dtype=np.float32)
-    if finite and a.size and not np.isfinite(a).all():
-        raise ValueError(f"{name}: expected finite values, got NaN/inf")
-    return a
-
-
-def _label_array(name: str, x: Any, n: int, allowed_max: int = N_CLASSES - 1) -> np.ndarray:
-    """``[n]`` int labels in ``0..allowed_max`` -> uint16 (rerun's ClassId dtype)."""
-    a = _np(name, x)
-    _check_shape(name, a, (n,))
-    if not (np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_):
-        raise ValueError(f"{name}: expected an integer dtype, got {a.dtype}")
-    if a.size:
-        lo, hi = int(a.min()), int(a.max())
-        if lo < 0 or hi > allowed_max:
-            raise ValueError(f"{name}: expected labels in 0..{allowed_max}, got min {lo} max {hi}")
-    return np.ascontiguousarray(a, dtype=np.uint16)
-
-
-def _xyzw_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
-    """``[N, 4]`` wxyz (our convention) -> ``[N, 4]`` xyzw (rerun's). The only place we convert."""
-    return np.ascontiguousarray(q_wxyz[:, [1, 2, 3, 0]])
-
-
-def subsample_indices(n: int, cap: int, seed: int = 0) -> np.ndarray | None:
-    """Sorted indices of a deterministic random subset of ``cap`` of ``n`` items, or ``None`` when
-    ``n <= cap`` (keep everything). The same ``(n, cap, seed)`` always gives the same subset."""
-    if cap < 0:
-        raise ValueError(f"cap: expected >= 0, got {cap}")
-    if n <= cap:
-        return None
-    rng = np.random.default_rng(seed)
-    return np.sort(rng.choice(n, size=cap, replace=False))
-
-
-def occupied_voxels(probs_or_labels: Any, grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
-    """Occupied voxels of a grid, as world centres and labels.
-
-    Args:
-        probs_or_labels: either ``[X, Y, Z, C]`` class probabilities / logits (C = 12, index 0 =
-            empty; the label is the argmax) or ``[X, Y, Z]`` integer labels (0..11, 255 unknown).
-            numpy or torch.
-        grid: the grid the array lives on (``dims == (X, Y, Z)``).
-
-    Returns:
-        ``centers: [M, 3] float32`` world metres (``origin + voxel * (idx + 0.5)``) and
-        ``labels: [M] int64`` in 1..11, in row-major (x, y, z) voxel order. Empty (0) and unknown
-        (255) voxels are dropped.
-    """
-    if not isinstance(grid, VoxelGrid):
-        raise ValueError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
-    x = probs_or_labels
-    dims = tuple(grid.dims)
-    if hasattr(x, "detach") and x.dim() == 4:  # torch probabilities: argmax on their device
-        if tuple(x.shape) != (*dims, N_CLASSES):
-            raise ValueError(
-                f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(x.shape)}"
-            )
-        if not x.is_floating_point():
-            raise ValueError(f"probs_or_labels: expected floating probabilities, got {x.dtype}")
-        labels = x.argmax(dim=-1).cpu().numpy()
-    else:
-        a = _np("probs_or_labels", x)
-        if a.ndim == 4:
-            if a.shape != (*dims, N_CLASSES):
-                raise ValueError(
-                    f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(a.shape)}"
-                )
-            if not np.issubdtype(a.dtype, np.floating):
-                raise ValueError(f"probs_or_labels: expected floating probabilities, got {a.dtype}")
-            labels = a.argmax(axis=-1)
-        elif a.ndim == 3:
-            if a.shape != dims:
-                raise ValueError(f"probs_or_labels: expected [X, Y, Z] = {list(dims)}, got {list(a.shape)}")
-            if not np.issubdtype(a.dtype, np.integer):
-                raise ValueError(f"probs_or_labels: expected integer labels, got {a.dtype}")
-            labels = a
-            bad = (labels < 0) | ((labels >= N_CLASSES) & (labels != IGNORE_INDEX))
-            if bad.any():
-                v = int(labels[bad].flat[0])
-                raise ValueError(
-                    f"probs_or_labels: expected labels in 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {v}"
-                )
-        else:
-            raise ValueError(
-                f"probs_or_labels: expected [X, Y, Z] labels or [X, Y, Z, {N_CLASSES}] probabilities, "
-                f"got shape {list(a.shape)}"
-            )
-    occ = (labels != EMPTY) & (labels != IGNORE_INDEX)
-    idx = np.nonzero(occ)  # tuple of 3 [M] arrays, row-major order
-    origin = np.asarray(grid.origin_m, dtype=np.float32)
-    centers = np.stack(idx, axis=-1).astype(np.float32)
-    centers += 0.5
-    centers *= np.float32(grid.voxel_size_m)
-    centers += origin
-    return centers, labels[idx].astype(np.int64)
-
-
-# --------------------------------------------------------------------------------------------
-# sinks
-# --------------------------------------------------------------------------------------------
-def loopback_host(host: str) -> str:
-    """``host`` if it is a loopback address (``localhost`` -> ``127.0.0.1``); ValueError otherwise.
-
-    The 'serve' sink exposes the whole recording without authentication, so it never binds a
-    routable or wildcard address (``0.0.0.0``, ``::``)."""
-    h = "127.0.0.1" if host == "localhost" else host
-    try:
-        ip = ipaddress.ip_address(h)
-    except ValueError as e:
-        raise ValueError(f"host: expected a loopback IP such as 127.0.0.1, got {host!r}") from e
-    if not ip.is_loopback:
-        raise ValueError(f"host: expected a loopback IP such as 127.0.0.1 (never 0.0.0.0), got {host!r}")
-    return h
-
-
-def _rerun_cli() -> str:
-    """Path of the ``rerun`` viewer/server binary shipped with rerun-sdk."""
-    env = os.environ.get("RERUN_CLI_PATH")
-    if env:
-        return env
-    try:
-        import rerun_cli
-
-        p = Path(rerun_cli.__file__).with_name("rerun")
-        if p.exists():
-            return str(p)
-    except ImportError:  # pragma: no cover - rerun-sdk always ships rerun_cli
-        pass
-    found = shutil.which("rerun")
-    if not found:
-        raise RuntimeError("sink='serve': cannot find the rerun binary (rerun_cli or PATH)")
-    return found
-
-
-class _ViewerServer:
-    """A ``rerun --serve-web`` child process: gRPC proxy + web viewer, both bound to ``host``.
-
-    rerun's in-process ``serve_web_viewer`` always binds 0.0.0.0, so the viewer runs as a child
-    whose ``--bind`` covers both sockets; the recording connects to it as a gRPC client."""
-
-    def __init__(self, host: str, grpc_port: int, web_port: int, memory_limit: str = "1GiB") -> None:
-        self.host, self.grpc_port, self.web_port = host, grpc_port, web_port
-        cmd = [
-            _rerun_cli(),
-            "--serve-web",
-            "--bind", host,
-            "--port", str(grpc_port),
-            "--web-viewer-port", str(web_port),
-            "--server-memory-limit", memory_limit,
-        ]  # fmt: skip
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        self._wait_listening()
-
-    @property
-    def grpc_url(self) -> str:
-        return f"rerun+http://{self.host}:{self.grpc_port}/proxy"
-
-    @property
-    def web_url(self) -> str:
-        return f"http://{self.host}:{self.web_port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
-
-    def _wait_listening(self) -> None:
-        deadline = time.monotonic() + _SERVER_START_TIMEOUT_S
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"sink='serve': rerun server exited with code {self.proc.returncode} "
-                    f"(port {self.grpc_port} or {self.web_port} in use?)"
-                )
-            try:
-                with socket.create_connection((self.host, self.grpc_port), timeout=0.2):
-                    return
-            except OSError:
-                if time.monotonic() > deadline:
-                    self.stop()
-                    raise RuntimeError(
-                        f"sink='serve': rerun server not listening on {self.host}:{self.grpc_port} "
-                        f"after {_SERVER_START_TIMEOUT_S:.0f} s"
-                    ) from None
-                time.sleep(0.05)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5.0)
-
-
-# --------------------------------------------------------------------------------------------
-# the visualiser
-# --------------------------------------------------------------------------------------------
 class RerunVisualizer:
     """Logs one mapping run to Rerun through its own ``RecordingStream`` (never the global one, so
     several visualisers or tests can live in one process).
@@ -712,70 +492,3 @@ class RerunVisualizer:
                 server.stop()
             except Exception:
                 pass
-
-
-def render_preview_from_rrd(rrd_path: str | Path, png_path: str | Path, title: str = "") -> Path:
-    """A still picture of a recording (for READMEs and CI logs, where no viewer can open).
-
-    Reads back the last camera image and the last global map of ``rrd_path`` (entities
-    ``world/camera/image`` and ``world/map``) and draws them with matplotlib: the image, a 3D view
-    and a top-down view of the class-coloured map voxels.
-    """
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from PIL import Image as PILImage
-    from rerun.chunk import RrdReader
-
-    from .classes import CLASS_NAMES, PALETTE
-
-    last_img, last_map, last_frame = None, None, -1
-    for chunk in RrdReader(str(rrd_path)).stream():
-        path = str(getattr(chunk, "entity_path", ""))
-        batch = chunk.to_record_batch()
-        names = batch.schema.names
-        if path.endswith("camera/image") and "EncodedImage:blob" in names:
-            blob = batch.column("EncodedImage:blob").to_pylist()[-1]
-            if blob:
-                last_img = bytes(blob[0] if isinstance(blob, list) else blob)
-        elif path.endswith("/map") and "Boxes3D:centers" in names:
-            frame = (batch.column("frame").to_pylist() or [0])[-1] if "frame" in names else 0
-            if frame is not None and frame >= last_frame:
-                centers = batch.column("Boxes3D:centers").to_pylist()[-1]
-                ids = batch.column("Boxes3D:class_ids").to_pylist()[-1]
-                if centers:
-                    last_map, last_frame = (np.asarray(centers, np.float32).reshape(-1, 3), np.asarray(ids, np.int64)), frame
-    fig = plt.figure(figsize=(15, 4.6), dpi=100)
-    ax0 = fig.add_subplot(1, 3, 1)
-    if last_img is not None:
-        ax0.imshow(PILImage.open(io.BytesIO(last_img)))
-    ax0.set_title("camera (last frame)")
-    ax0.axis("off")
-    ax1 = fig.add_subplot(1, 3, 2, projection="3d")
-    ax2 = fig.add_subplot(1, 3, 3)
-    if last_map is not None:
-        c, ids = last_map
-        col = PALETTE[np.clip(ids, 0, len(PALETTE) - 1)] / 255.0
-        ax1.scatter(c[:, 0], c[:, 1], c[:, 2], c=col, s=1.5, marker="s", depthshade=False)
-        ax1.view_init(elev=35, azim=-60)
-        ax1.set_box_aspect(np.ptp(c, axis=0) + 1e-3)
-        order = np.argsort(c[:, 2])  # top-down: higher voxels drawn last, ceiling left out
-        keep = order[ids[order] != 1]
-        ax2.scatter(c[keep, 0], c[keep, 1], c=col[keep], s=2, marker="s")
-        ax2.set_aspect("equal")
-        present = sorted(set(ids.tolist()) - {0})
-        handles = [plt.Line2D([], [], ls="", marker="s", color=PALETTE[k] / 255.0, label=CLASS_NAMES[k]) for k in present]
-        ax2.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    ax1.set_title("global semantic map (3D)")
-    ax2.set_title("global map, top-down (ceiling hidden)")
-    ax2.set_xlabel("x (m)")
-    ax2.set_ylabel("y (m)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(png_path)
-    plt.close(fig)
-    return Path(png_path)

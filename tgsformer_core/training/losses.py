@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .classes import EMPTY, IGNORE_INDEX
+from tgsformer_core.classes import EMPTY, IGNORE_INDEX
 
 LOSS_TERMS: tuple[str, ...] = ("focal", "lovasz", "geo_scal", "sem_scal")
 """Keys of the weighted terms returned by :func:`ssc_loss` (plus ``"total"``)."""

@@ -34,11 +34,11 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 from torch import Tensor
 
-from .camera import check_image_hw, in_frustum, project_to_image  # noqa: F401  (re-exported: memory.in_frustum)
-from .cavf import keys_in_packing_range, pack_keys, unpack_keys, voxel_fusion, voxel_keys
-from .classes import N_OCCUPIED_CLASSES
-from .confidence import primitive_confidence
-from .gaussians import GaussianSet
+from tgsformer_core.geometry.camera import check_image_hw, in_frustum, project_to_image  # noqa: F401  (re-exported: memory.in_frustum)
+from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys, voxel_fusion, voxel_keys
+from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.geometry.confidence import primitive_confidence
+from tgsformer_core.geometry.gaussians import GaussianSet
 
 FORMAT_NAME = "tgsformer.gaussian_memory"
 FORMAT_VERSION = 1

@@ -1,0 +1,474 @@
+"""Two-stage TGSFormer training (paper section 3.4 and supplementary), torchrun-ready.
+
+Stage 1 (monocular pretraining): frames shuffled across scenes, ``forward_mono``, multi-stage
+supervision. Stage 2 (embodied fine-tuning): frames in scene order (Temporal-Occ-ScanNet windows),
+``step`` through a fresh Gaussian memory per window with one optimiser step per frame (as
+EmbodiedOcc does), only the Dual Temporal Encoder trainable at ``lr x stage2_lr_mult``.
+
+Both stages: AdamW (weight decay 0.01), backbone lr x0.1, cosine schedule with linear warm-up,
+gradient clipping, a checkpoint every ``checkpoint_every`` steps that resumes exactly (model,
+optimiser, step, RNG; the data order is a pure function of ``(seed, epoch)``), the run's configs
+written beside the checkpoints, a progress bar, and loss curves as CSV + PNG.
+
+Usage::
+
+    tgsformer train --data data/synth --out runs/tiny_s1 --stage 1 --steps 3000
+    torchrun --nproc_per_node 4 -m tgsformer_core.training.train --data ... --stage 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import torch
+import yaml
+from torch import Tensor
+
+from tgsformer_core.training.distributed import DistInfo, init_distributed, shutdown_distributed
+from tgsformer_core.training.losses import LossConfig, multi_stage_loss
+from tgsformer_core.training.run_log import CsvLog, plot_curves
+from tgsformer_core.training.train_state import load_training_state, save_training_state
+
+log = logging.getLogger("tgsformer.train")
+
+
+@dataclass
+class TrainConfig:
+    """One training run (either stage)."""
+
+    data_root: str = "data/synthetic"
+    """Occ-ScanNet-format dataset root (real Occ-ScanNet, -mini, or our synthetic benchmark)."""
+    out_dir: str = "runs/tiny_stage1"
+    """Where checkpoints, configs, the loss CSV and plot go."""
+    stage: int = 1
+    """1 = monocular pretraining, 2 = embodied fine-tuning (only the DTE trains)."""
+    preset: str = "tiny"
+    """Model preset shipped in ``tgsformer_core/models/presets`` (ignored when ``init`` is given)."""
+    model_overrides: dict[str, Any] = field(default_factory=dict)
+    """Dotted overrides of the model config, e.g. ``{"temporal.mode": "single"}``."""
+    init: str | None = None
+    """Checkpoint (folder or .safetensors) to start from; stage 2 starts from stage 1's."""
+    steps: int = 2000
+    """Optimiser steps (stage 2: frames); the length of the lr schedule."""
+    stop_after: int | None = None
+    """Checkpoint and exit after this step (a preemptible run; rerun the same command to resume)."""
+    batch_size: int = 2
+    """Frames per process per step (stage 1). Stage 2 always steps one frame at a time."""
+    window: int = 8
+    """Stage 2: frames per temporal window (a fresh memory per window)."""
+    lr: float = 8e-4
+    """Peak learning rate (paper: 8e-4 at global batch 8)."""
+    backbone_lr_mult: float = 0.1
+    """Learning-rate multiplier of the image backbone."""
+    stage2_lr_mult: float = 0.1
+    """Stage 2: learning-rate multiplier of the DTE."""
+    weight_decay: float = 0.01
+    warmup_steps: int = 100
+    """Linear warm-up steps before the cosine decay (paper: 1000 mono, 500 embodied)."""
+    min_lr_ratio: float = 0.01
+    """Cosine floor as a fraction of the peak."""
+    grad_clip: float = 35.0
+    """Global gradient-norm clip (prior art: 35)."""
+    checkpoint_every: int = 200
+    log_every: int = 10
+    augment: bool = True
+    """Photometric augmentation of training images."""
+    num_workers: int = 0
+    seed: int = 0
+    device: str = "auto"
+    progress: bool = True
+    threads: int = 0
+    """torch CPU threads per process (0: torch's default)."""
+    loss: LossConfig = field(default_factory=LossConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# schedule
+
+
+def lr_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
+    """Multiplier of the peak lr at ``step`` (0-based): linear warm-up then cosine to ``min_ratio``."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    t = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * t))
+
+
+def set_lr(optimizer: torch.optim.Optimizer, factor: float) -> None:
+    for g in optimizer.param_groups:
+        g["lr"] = g["initial_lr"] * factor
+
+
+# ---------------------------------------------------------------------------------------------
+# model / data adapters (the only places that know the model's and datasets' APIs)
+
+
+def build_model(cfg: TrainConfig, device: torch.device):
+    """Model and its config from ``cfg.init`` (checkpoint) or the preset with overrides."""
+    from tgsformer_core.models.checkpoint import model_from
+
+    torch.manual_seed(cfg.seed)  # random initialisation (no checkpoint) is reproducible
+    return model_from(cfg.init, cfg.preset, cfg.model_overrides, device)
+
+
+def make_grids(batch: dict[str, Any]) -> list:
+    from tgsformer_core.geometry.grid import VoxelGrid
+
+    origins = batch["voxel_origin"]
+    dims = tuple(batch["target"].shape[1:4])
+    return [VoxelGrid(o.tolist(), 0.08, dims) for o in origins]
+
+
+def valid_mask(batch: dict[str, Any], loss_cfg: LossConfig) -> Tensor:
+    """``[B, X, Y, Z] bool``: non-ignored voxels (inside the camera frustum if configured)."""
+    valid = batch["target"] != 255
+    if loss_cfg.restrict_to_fov and "fov_mask" in batch:
+        valid = valid & batch["fov_mask"].bool()
+    return valid
+
+
+def mono_loss(model, batch: dict[str, Any], loss_cfg: LossConfig, device: torch.device) -> dict[str, Tensor]:
+    """Mean over the batch of the multi-stage SSC loss of ``forward_mono``."""
+    from tgsformer_core.data.occscannet import frame_from_batch
+
+    frame = frame_from_batch(batch).to(device)
+    grids = make_grids(batch)
+    out = model.forward_mono(frame, grids)
+    target = batch["target"].to(device)
+    valid = valid_mask(batch, loss_cfg).to(device)
+    terms: dict[str, Tensor] = {}
+    B = frame.batch_size
+    for b in range(B):
+        lb = multi_stage_loss(out.stage_probs[b], target[b], valid[b], loss_cfg)
+        for k, v in lb.items():
+            terms[k] = terms.get(k, 0.0) + v / B
+    return terms
+
+
+def step_loss(model, memory, sample: dict[str, Any], loss_cfg: LossConfig, device: torch.device) -> tuple[dict[str, Tensor], Any]:
+    """Multi-stage SSC loss of one embodied ``step`` (``sample`` is a batch of one frame)."""
+    from tgsformer_core.data.occscannet import frame_from_batch
+
+    frame = frame_from_batch(sample).to(device)
+    grid = make_grids(sample)[0]
+    out = model.step(frame, memory, grid)
+    target = sample["target"][0].to(device)
+    valid = valid_mask(sample, loss_cfg)[0].to(device)
+    return multi_stage_loss(out.stage_probs, target, valid, loss_cfg), out
+
+
+# ---------------------------------------------------------------------------------------------
+# data order: a pure function of (seed, epoch, rank) so resuming reproduces it exactly
+
+
+def epoch_batches(n: int, batch_size: int, epoch: int, seed: int, info: DistInfo) -> list[list[int]]:
+    """Shuffled frame indices of one epoch, sharded over processes, cut into batches."""
+    g = torch.Generator().manual_seed(seed * 100_003 + epoch)
+    perm = torch.randperm(n, generator=g).tolist()
+    per_rank = len(perm) // info.world_size
+    mine = perm[info.rank * per_rank : (info.rank + 1) * per_rank]  # equal length on every rank
+    return [mine[i : i + batch_size] for i in range(0, len(mine) - batch_size + 1, batch_size)]
+
+
+def batch_stream(n: int, batch_size: int, seed: int, info: DistInfo, start_step: int) -> Iterator[tuple[int, list[int]]]:
+    """``(epoch, indices)`` from step ``start_step`` on, forever."""
+    probe = epoch_batches(n, batch_size, 0, seed, info)
+    per_epoch = len(probe)
+    if per_epoch == 0:
+        raise ValueError(f"train: {n} frames cannot fill one batch of {batch_size} per process x {info.world_size}")
+    epoch, offset = divmod(start_step, per_epoch)
+    while True:
+        batches = epoch_batches(n, batch_size, epoch, seed, info)
+        for b in batches[offset:]:
+            yield epoch, b
+        epoch, offset = epoch + 1, 0
+
+
+def window_stream(dataset, window: int, seed: int, info: DistInfo, start_frame: int) -> Iterator[tuple[int, list[int]]]:
+    """Stage 2: ``(epoch, window indices)`` of Temporal-Occ-ScanNet windows, sharded by rank."""
+    from tgsformer_core.data.temporal import TemporalWindowSampler
+
+    def windows(epoch: int) -> list[list[int]]:
+        s = TemporalWindowSampler(dataset.scene_of_index(), window=window, shuffle=True, seed=seed * 100_003 + epoch)
+        ws = list(iter(s))
+        per_rank = len(ws) // info.world_size
+        return ws[info.rank * per_rank : (info.rank + 1) * per_rank]
+
+    per_epoch = len(windows(0))
+    if per_epoch == 0:
+        raise ValueError(f"train: not enough temporal windows for {info.world_size} processes")
+    epoch, w_off = divmod(start_frame // window, per_epoch)
+    skip = start_frame % window
+    while True:
+        for w in windows(epoch)[w_off:]:
+            yield epoch, w[skip:]
+            skip = 0
+        epoch, w_off = epoch + 1, 0
+
+
+def collate(dataset, indices: list[int]) -> dict[str, Any]:
+    from tgsformer_core.data.occscannet import collate_frames
+
+    return collate_frames([dataset[i] for i in indices])
+
+
+def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int) -> dict[str, Any]:
+    """Photometric jitter of the images, deterministic in ``(seed, step, rank)``."""
+    from tgsformer_core.data.augment import photometric_augment
+
+    g = torch.Generator().manual_seed((seed * 1_000_003 + step) * 97 + rank)
+    batch = dict(batch)
+    batch["image"] = torch.stack([photometric_augment(img, generator=g) for img in batch["image"]])
+    return batch
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop
+
+
+def _wrap_ddp(model, info: DistInfo):
+    """A DistributedDataParallel view whose ``forward`` is whatever the loop calls through it."""
+    if not info.enabled:
+        return model
+    from torch.nn.parallel import DistributedDataParallel as DDP
+
+    return DDP(model, device_ids=[info.device.index] if info.device.type == "cuda" else None, find_unused_parameters=True)
+
+
+class _MonoForward(torch.nn.Module):
+    """Routes ``forward`` to ``forward_mono`` so DDP's gradient hooks see the monocular path."""
+
+    def __init__(self, model, splat_stages) -> None:
+        super().__init__()
+        self.model = model
+        self.splat_stages = tuple(splat_stages)
+
+    def forward(self, frame, grids):
+        return self.model.forward_mono(frame, grids, splat_stages=self.splat_stages)
+
+
+class _StepForward(torch.nn.Module):
+    def __init__(self, model, splat_stages) -> None:
+        super().__init__()
+        self.model = model
+        self.splat_stages = tuple(splat_stages)
+
+    def forward(self, frame, memory, grid):
+        return self.model.step(frame, memory, grid, splat_stages=self.splat_stages)
+
+
+class _Proxy:
+    """Looks like the model to the loss adapters but calls through the DDP wrapper."""
+
+    def __init__(self, ddp_mono, ddp_step) -> None:
+        self._mono, self._step = ddp_mono, ddp_step
+
+    def forward_mono(self, frame, grids):
+        return self._mono(frame, grids)
+
+    def step(self, frame, memory, grid):
+        return self._step(frame, memory, grid)
+
+
+def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
+    from tgsformer_core.models.config import config_to_yaml
+
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "train_config.yaml").open("w") as f:
+        yaml.safe_dump(json.loads(json.dumps(dataclasses.asdict(cfg), default=list)), f, sort_keys=False)
+    config_to_yaml(mcfg, out / "model_config.yaml")
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Run (or resume) one stage. Returns a summary (final losses, seconds, paths)."""
+    from tgsformer_core.models.checkpoint import save_checkpoint
+    from tgsformer_core.data.occscannet import OccScanNetDataset
+
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    info = init_distributed(cfg.device)
+    device = info.device
+    out = Path(cfg.out_dir)
+    random.seed(cfg.seed)
+    model, mcfg = build_model(cfg, device)
+    if cfg.stage == 2:
+        model.set_stage(2)
+    else:
+        model.set_stage(1)
+    base_lr = cfg.lr * (cfg.stage2_lr_mult if cfg.stage == 2 else 1.0)
+    groups = model.param_groups(base_lr, cfg.weight_decay, backbone_lr_mult=cfg.backbone_lr_mult)
+    groups = [g for g in groups if any(p.requires_grad for p in g["params"])]
+    for g in groups:
+        g["params"] = [p for p in g["params"] if p.requires_grad]
+        g["initial_lr"] = g["lr"]
+    optimizer = torch.optim.AdamW(groups, lr=base_lr, weight_decay=cfg.weight_decay)
+
+    dataset = OccScanNetDataset(cfg.data_root, split="train", image_hw=tuple(mcfg.image_hw))
+    state_path = out / "train_state.safetensors"
+    start = 0
+    if state_path.exists():
+        header = load_training_state(state_path, model, optimizer, map_location=device)
+        start = int(header["step"])
+        if info.is_main:
+            log.info("resumed %s at step %d", state_path, start)
+    if info.is_main:
+        save_run_configs(cfg, mcfg, out)
+    csv_log = CsvLog(out / "loss.csv", resume_step=start) if info.is_main else None
+
+    if cfg.stage == 2 and cfg.loss.supervised_stages != ("dte",):
+        # Stage 2 trains only the DTE: the GSE stages' losses carry no gradient, so only the DTE
+        # output is supervised (and splatted), which halves the cost of a step.
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, supervised_stages=("dte",)))
+    sup = cfg.loss.supervised_stages
+    mono = _wrap_ddp(_MonoForward(model, sup), info) if cfg.stage == 1 else None
+    stepper = _wrap_ddp(_StepForward(model, sup), info) if cfg.stage == 2 else None
+    proxy = _Proxy(mono, stepper)
+    trainable = [p for g in optimizer.param_groups for p in g["params"]]
+
+    if cfg.stage == 1:
+        stream = ((e, idx, None) for e, idx in batch_stream(len(dataset), cfg.batch_size, cfg.seed, info, start))
+    else:
+        stream = _frames_of_windows(window_stream(dataset, cfg.window, cfg.seed, info, start))
+    memory = None
+    bar = None
+    if cfg.progress and info.is_main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=start, desc=f"stage {cfg.stage}", unit="step", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    running: dict[str, float] = {}
+    last: dict[str, float] = {}
+    step = start
+    model.train()
+    if cfg.stage == 2:
+        model.set_stage(2)
+    end = cfg.steps if cfg.stop_after is None else min(cfg.steps, cfg.stop_after)
+    for epoch, indices, new_window in stream:
+        if step >= end:
+            break
+        set_lr(optimizer, lr_factor(step, cfg.steps, cfg.warmup_steps, cfg.min_lr_ratio))
+        batch = collate(dataset, indices)
+        if cfg.augment:
+            batch = augment_batch(batch, cfg.seed, step, info.rank)
+        if cfg.stage == 1:
+            terms = mono_loss(proxy, batch, cfg.loss, device)
+        else:
+            if new_window or memory is None:
+                memory = model.new_memory()
+            terms, _ = step_loss(proxy, memory, batch, cfg.loss, device)
+        loss = terms["total"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"train: non-finite loss at step {step} on {batch.get('path')}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
+        optimizer.step()
+        step += 1
+        for k, v in terms.items():
+            running[k] = running.get(k, 0.0) + float(v.detach() if isinstance(v, Tensor) else v)
+        running["_n"] = running.get("_n", 0.0) + 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(loss):.3f}")
+        if step % cfg.log_every == 0 or step == end:
+            n = running.pop("_n")
+            last = {k: v / n for k, v in running.items()}
+            running = {}
+            if csv_log is not None:
+                csv_log.write({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], "grad_norm": float(gnorm), "time_s": round(time.perf_counter() - t0, 2), **{k.replace("/", "_"): round(v, 6) for k, v in last.items()}})
+        if step % cfg.checkpoint_every == 0 or step == end:
+            if info.is_main:
+                save_training_state(state_path, model, optimizer, step, extra={"epoch": epoch})
+                save_checkpoint(model, mcfg, out / "checkpoint", metadata={"step": step, "stage": cfg.stage})
+                plot_curves(out / "loss.csv", out / "loss.png", title=f"stage {cfg.stage}")
+            if info.enabled:
+                torch.distributed.barrier()
+    if bar is not None:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    summary = {"steps": step, "seconds": round(seconds, 1), "last": last, "checkpoint": str(out / "checkpoint")}
+    if info.is_main:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    shutdown_distributed()
+    return summary
+
+
+def _frames_of_windows(windows: Iterator[tuple[int, list[int]]]) -> Iterator[tuple[int, list[int], bool]]:
+    for epoch, w in windows:
+        for j, idx in enumerate(w):
+            yield epoch, [idx], j == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="tgsformer train", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", dest="data_root", default=d.data_root, help="Occ-ScanNet-format dataset root")
+    p.add_argument("--out", dest="out_dir", default=d.out_dir, help="run folder (resumed if it holds a train state)")
+    p.add_argument("--stage", type=int, choices=(1, 2), default=d.stage)
+    p.add_argument("--preset", default=d.preset, help="model preset: tiny or paper")
+    p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage 1 checkpoint)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="model config override, e.g. temporal.mode=single (YAML value)")
+    p.add_argument("--steps", type=int, default=d.steps, help="length of the run (and of its lr schedule)")
+    p.add_argument("--stop-after", type=int, default=None, help="checkpoint and exit after this step; rerun to resume")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--window", type=int, default=d.window)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--warmup", dest="warmup_steps", type=int, default=d.warmup_steps)
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--log-every", type=int, default=d.log_every)
+    p.add_argument("--no-augment", dest="augment", action="store_false")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads per process (0 = default)")
+    p.add_argument("--backbone-lr-mult", type=float, default=d.backbone_lr_mult, help="0.1 for a pretrained backbone; 1.0 when it trains from scratch")
+    p.add_argument("--stage2-lr-mult", type=float, default=d.stage2_lr_mult, help="stage 2: lr multiplier of the DTE (paper: 0.1)")
+    p.add_argument("--config", default=None, help="YAML file with TrainConfig fields (CLI flags win)")
+    return p
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise SystemExit(f"tgsformer train: --set expects KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    base: dict[str, Any] = {}
+    if args.config:
+        base = yaml.safe_load(Path(args.config).read_text()) or {}
+    kw = {**base, **{k: v for k, v in vars(args).items() if k not in ("config", "set")}}
+    kw["model_overrides"] = {**base.get("model_overrides", {}), **parse_overrides(args.set)}
+    if isinstance(kw.get("loss"), dict):
+        kw["loss"] = LossConfig(**kw["loss"])
+    if not Path(kw["data_root"]).exists():
+        print(f"tgsformer train: dataset root {kw['data_root']} does not exist (generate one with 'tgsformer generate')", file=sys.stderr)
+        return 2
+    summary = train(TrainConfig(**kw))
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
