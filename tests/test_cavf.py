@@ -205,7 +205,7 @@ def test_validation():
         voxel_fusion(gs, conf, temperature=-1.0)
     with pytest.raises(ValueError, match="origin_m"):
         voxel_fusion(gs, conf, origin_m=(0.0, 0.0))
-    with pytest.raises(ValueError, match="gs: expected a GaussianSet"):
+    with pytest.raises(TypeError, match="gs: expected a GaussianSet"):
         voxel_fusion(gs.means, conf)
 
 

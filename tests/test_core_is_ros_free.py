@@ -35,3 +35,37 @@ def test_public_api_is_exported_lazily():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "OK 9" in out.stdout
+
+
+def test_errors_share_one_base_and_checks_raise_the_right_kind():
+    """Callers can catch every error the core raises on purpose with one class; a value of the
+    wrong type is a TypeError, a value out of range an InputError (a ValueError)."""
+    import pytest
+
+    from tgsformer_core.checks import check_in_range, check_positive, check_shape
+    from tgsformer_core.data import DataError
+    from tgsformer_core.errors import InputError, MapFileError, TGSFormerError
+    from tgsformer_core.models.checkpoint import CheckpointError
+    from tgsformer_core.models.config import ConfigError
+
+    for cls in (InputError, ConfigError, CheckpointError, DataError, MapFileError):
+        assert issubclass(cls, TGSFormerError) and issubclass(cls, ValueError)
+    assert check_positive("x", 2) == 2.0
+    assert check_positive("x", 0, allow_zero=True) == 0.0
+    with pytest.raises(InputError, match=r"x: expected a finite number > 0, got 0"):
+        check_positive("x", 0)
+    with pytest.raises(InputError, match="finite"):
+        check_positive("x", float("inf"))
+    with pytest.raises(TypeError, match="x: expected a number"):
+        check_positive("x", "3")
+    with pytest.raises(TypeError):
+        check_positive("x", True)
+    with pytest.raises(InputError, match=r"\[0.0, 1.0\]"):
+        check_in_range("p", 1.5, 0.0, 1.0)
+    import numpy as np
+
+    check_shape("a", np.zeros((2, 3)), (None, 3))
+    with pytest.raises(InputError, match=r"a: expected shape \[\*, 4\], got \[2, 3\]"):
+        check_shape("a", np.zeros((2, 3)), (None, 4))
+    with pytest.raises(TypeError):
+        check_shape("a", [1, 2], (2,))

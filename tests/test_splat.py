@@ -265,18 +265,18 @@ def test_budget_chunks_respect_the_budget():
 # validation
 # --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
-    "points, field",
+    "points, field, error",
     [
-        (torch.zeros(4, 2, dtype=F64), "points"),
-        (torch.zeros(4, 3, 1, dtype=F64), "points"),
-        (torch.zeros(4, 3, dtype=torch.int64), "points"),
-        (torch.zeros(4, 3, dtype=torch.float32), "points"),
-        (torch.tensor([[0.0, float("nan"), 0.0]], dtype=F64), "points"),
-        ([[0.0, 0.0, 0.0]], "points"),
+        (torch.zeros(4, 2, dtype=F64), "points", ValueError),
+        (torch.zeros(4, 3, 1, dtype=F64), "points", ValueError),
+        (torch.zeros(4, 3, dtype=torch.int64), "points", ValueError),
+        (torch.zeros(4, 3, dtype=torch.float32), "points", ValueError),
+        (torch.tensor([[0.0, float("nan"), 0.0]], dtype=F64), "points", ValueError),
+        ([[0.0, 0.0, 0.0]], "points", TypeError),  # not a tensor at all: a wrong type
     ],
 )
-def test_bad_points_raise(points, field):
-    with pytest.raises(ValueError, match=field):
+def test_bad_points_raise(points, field, error):
+    with pytest.raises(error, match=field):
         splat_gaussians(random_gaussians(3, 0), points)
 
 
@@ -293,9 +293,9 @@ def test_bad_other_arguments_raise():
     gs = random_gaussians(3, 0)
     with pytest.raises(ValueError, match="max_pairs_per_chunk"):
         splat_to_grid(gs, GRID, max_pairs_per_chunk=0)
-    with pytest.raises(ValueError, match="grid"):
+    with pytest.raises(TypeError, match="grid"):  # a tuple, not a VoxelGrid: a wrong type
         splat_to_grid(gs, (9, 10, 7))
-    with pytest.raises(ValueError, match="gs"):
+    with pytest.raises(TypeError, match="gs"):  # a tensor, not a GaussianSet
         splat_to_grid(gs.means, GRID)
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tgsformer_core.errors import InputError
+
 CLASS_NAMES: tuple[str, ...] = (
     "empty",
     "ceiling",
@@ -59,5 +61,5 @@ def class_name(label: int) -> str:
     if label == IGNORE_INDEX:
         return "unknown"
     if not 0 <= label < N_CLASSES:
-        raise ValueError(f"label: expected 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {label}")
+        raise InputError(f"label: expected 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {label}")
     return CLASS_NAMES[label]

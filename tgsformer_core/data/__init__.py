@@ -9,7 +9,11 @@ Modules: :mod:`.occscannet` (per frame), :mod:`.embodied` (per scene), :mod:`.te
 from tgsformer_core.data._io import DataError
 from tgsformer_core.data.augment import PhotometricConfig, photometric_augment
 from tgsformer_core.data.embodied import EmbodiedScanNetDataset, global_grid
-from tgsformer_core.data.occscannet import OccScanNetDataset, collate_frames, frame_from_batch
+from tgsformer_core.data.occscannet import (
+    OccScanNetDataset,
+    collate_frames,
+    frame_from_batch,
+)
 from tgsformer_core.data.temporal import TemporalWindowSampler, pad_window
 
 __all__ = [

@@ -12,6 +12,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 SCANNET_FX_640: float = 577.87
 """ScanNet colour focal length (pixels) once the 1296x968 image is resized to 640x480."""
 
@@ -21,7 +23,7 @@ def default_intrinsics(image_hw: tuple[int, int], fx_640: float = SCANNET_FX_640
     principal point at the image centre."""
     H, W = int(image_hw[0]), int(image_hw[1])
     if H <= 0 or W <= 0:
-        raise ValueError(f"image_hw: expected two positive ints, got {image_hw!r}")
+        raise InputError(f"image_hw: expected two positive ints, got {image_hw!r}")
     f = fx_640 * W / 640.0
     return np.array([[f, 0.0, W / 2.0], [0.0, f, H / 2.0], [0.0, 0.0, 1.0]])
 

@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tgsformer_core.errors import DataError
+
 VOXEL_SIZE_M: float = 0.08
 LOCAL_DIMS: tuple[int, int, int] = (60, 60, 36)
 """Occ-ScanNet local box in voxels along world x, y, z (4.8 x 4.8 x 2.88 m)."""
@@ -72,7 +74,7 @@ def embodied_list_name(split: str, variant: str = "full") -> str:
 
 def embodied_phase(split: str) -> str:
     if split not in EMBODIED_PHASES:
-        raise ValueError(f"split: expected one of {sorted(EMBODIED_PHASES)}, got {split!r}")
+        raise DataError(f"split: expected one of {sorted(EMBODIED_PHASES)}, got {split!r}")
     return EMBODIED_PHASES[split]
 
 
@@ -91,7 +93,7 @@ def target_to_xyz(stored: np.ndarray, axes: str = STORED_TARGET_AXES) -> np.ndar
         return stored
     if axes == "yxz":
         return np.ascontiguousarray(np.transpose(stored, (1, 0, 2)))
-    raise ValueError(f"target_axes: expected 'yxz' or 'xyz', got {axes!r}")
+    raise DataError(f"target_axes: expected 'yxz' or 'xyz', got {axes!r}")
 
 
 def target_from_xyz(xyz: np.ndarray, axes: str = STORED_TARGET_AXES) -> np.ndarray:
@@ -110,7 +112,7 @@ def downsample_labels(labels: np.ndarray, factor: int = COARSE_FACTOR) -> np.nda
     X, Y, Z = labels.shape
     f = int(factor)
     if X % f or Y % f or Z % f:
-        raise ValueError(f"labels: expected dims divisible by {f}, got {labels.shape}")
+        raise DataError(f"labels: expected dims divisible by {f}, got {labels.shape}")
     n = f**3
     blocks = labels.reshape(X // f, f, Y // f, f, Z // f, f).transpose(0, 2, 4, 1, 3, 5).reshape(-1, n)
     blocks = blocks.astype(np.int64)

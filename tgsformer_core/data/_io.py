@@ -19,10 +19,7 @@ from torch import Tensor
 from tgsformer_core.classes import IGNORE_INDEX, N_CLASSES
 from tgsformer_core.data._camera import grid_fov_mask, scale_intrinsics
 from tgsformer_core.data._formats import LOCAL_DIMS, VOXEL_SIZE_M, target_to_xyz
-
-
-class DataError(ValueError):
-    """A sample or file of a dataset that cannot be used (the message names path and field)."""
+from tgsformer_core.errors import DataError
 
 
 def read_pickle(path: Path) -> dict:

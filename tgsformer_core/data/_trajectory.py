@@ -11,6 +11,7 @@ import numpy as np
 
 from tgsformer_core.data._camera import look_rotation, pose_matrix
 from tgsformer_core.data._scene import Room
+from tgsformer_core.errors import InputError
 
 
 class _FreeMap:
@@ -101,7 +102,7 @@ def camera_trajectory(
 ) -> list[np.ndarray]:
     """``n_frames`` smooth ``[4, 4]`` float64 ``T_world_cam`` poses inside ``room``."""
     if n_frames < 1:
-        raise ValueError(f"n_frames: expected >= 1, got {n_frames}")
+        raise InputError(f"n_frames: expected >= 1, got {n_frames}")
     xy = _path(room, rng, n_frames)
     s = np.linspace(0.0, 1.0, n_frames)
     centre = (room.lo[:2] + room.hi[:2]) / 2

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 _LUMA = (0.299, 0.587, 0.114)
 _RGB2YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 
@@ -74,11 +76,11 @@ def photometric_augment(
     cfg = config or PhotometricConfig()
     if image.dim() == 3:
         if image.shape[0] != 3:
-            raise ValueError(f"image: expected [3, H, W], got {list(image.shape)}")
+            raise InputError(f"image: expected [3, H, W], got {list(image.shape)}")
         return _augment_one(image.float(), generator, cfg)
     if image.dim() == 4 and image.shape[1] == 3:
         return torch.stack([_augment_one(im.float(), generator, cfg) for im in image])
-    raise ValueError(f"image: expected [3, H, W] or [B, 3, H, W], got {list(image.shape)}")
+    raise InputError(f"image: expected [3, H, W] or [B, 3, H, W], got {list(image.shape)}")
 
 
 class PhotometricAugment(torch.nn.Module):

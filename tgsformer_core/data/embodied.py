@@ -35,8 +35,23 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from tgsformer_core.data._formats import VOXEL_SIZE_M, embodied_list_name, embodied_phase, resolve_embodied_root, resolve_occ_root, stream_pkl_relpath
-from tgsformer_core.data._io import DataError, check_labels, load_frame, n_occupied, read_pickle, require
+from tgsformer_core.data._formats import (
+    VOXEL_SIZE_M,
+    embodied_list_name,
+    embodied_phase,
+    resolve_embodied_root,
+    resolve_occ_root,
+    stream_pkl_relpath,
+)
+from tgsformer_core.data._io import (
+    DataError,
+    check_labels,
+    load_frame,
+    n_occupied,
+    read_pickle,
+    require,
+)
+from tgsformer_core.errors import DataError
 
 log = logging.getLogger("tgsformer.data")
 
@@ -104,9 +119,9 @@ class EmbodiedScanNetDataset(Dataset):
         max_skip: int = 16,
     ) -> None:
         if frame_target not in ("local_label", "target_1_4"):
-            raise ValueError(f"frame_target: expected 'local_label' or 'target_1_4', got {frame_target!r}")
+            raise DataError(f"frame_target: expected 'local_label' or 'target_1_4', got {frame_target!r}")
         if target_axes not in ("yxz", "xyz"):
-            raise ValueError(f"target_axes: expected 'yxz' or 'xyz', got {target_axes!r}")
+            raise DataError(f"target_axes: expected 'yxz' or 'xyz', got {target_axes!r}")
         self.root = resolve_embodied_root(Path(root))
         self.phase = embodied_phase("val" if split == "test" else split)
         self.occ_root = resolve_occ_root(Path(occscannet_root) if occscannet_root is not None else self.root.parent)

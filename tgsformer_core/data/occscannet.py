@@ -35,9 +35,10 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.data._formats import OCC_LIST_CANDIDATES, resolve_occ_root
 from tgsformer_core.data._io import DataError, load_frame, n_occupied
+from tgsformer_core.errors import DataError
+from tgsformer_core.mapping.frame import Frame
 
 log = logging.getLogger("tgsformer.data")
 
@@ -55,7 +56,7 @@ def parse_list_line(line: str) -> FrameRef | None:
         return None
     parts = s.split("/")
     if len(parts) < 2 or not parts[-1].endswith(".pkl"):
-        raise ValueError(f"split list line: expected '.../<scene>/<frame>.pkl', got {line!r}")
+        raise DataError(f"split list line: expected '.../<scene>/<frame>.pkl', got {line!r}")
     return FrameRef(parts[-2], parts[-1][: -len(".pkl")])
 
 
@@ -66,7 +67,7 @@ def _frame_key(ref: FrameRef) -> tuple:
 def find_split_list(root: Path, split: str, variant: str = "full") -> Path:
     key = ("val" if split in ("val", "test") else split, variant)
     if key not in OCC_LIST_CANDIDATES:
-        raise ValueError(f"split, variant: expected train|val and full|mini, got {split!r}, {variant!r}")
+        raise DataError(f"split, variant: expected train|val and full|mini, got {split!r}, {variant!r}")
     for name in OCC_LIST_CANDIDATES[key]:
         if (root / name).is_file():
             return root / name
@@ -107,9 +108,9 @@ class OccScanNetDataset(Dataset):
         seed: int = 0,
     ) -> None:
         if len(image_hw) != 2 or min(image_hw) <= 0:
-            raise ValueError(f"image_hw: expected (H, W) > 0, got {image_hw!r}")
+            raise DataError(f"image_hw: expected (H, W) > 0, got {image_hw!r}")
         if target_axes not in ("yxz", "xyz"):
-            raise ValueError(f"target_axes: expected 'yxz' or 'xyz', got {target_axes!r}")
+            raise DataError(f"target_axes: expected 'yxz' or 'xyz', got {target_axes!r}")
         self.root = resolve_occ_root(Path(root))
         self.split = split
         self.image_hw = (int(image_hw[0]), int(image_hw[1]))
@@ -218,14 +219,14 @@ class OccScanNetDataset(Dataset):
 def collate_frames(items: list[dict[str, Any]]) -> dict[str, Any]:
     """Stack per-frame dicts into a batch: tensors -> ``[B, ...]``, everything else -> lists."""
     if not items:
-        raise ValueError("collate_frames: expected at least one item, got 0")
+        raise DataError("collate_frames: expected at least one item, got 0")
     out: dict[str, Any] = {}
     for k in items[0]:
         vals = [it[k] for it in items]
         if isinstance(vals[0], Tensor):
             shapes = {tuple(v.shape) for v in vals}
             if len(shapes) != 1:
-                raise ValueError(f"collate_frames: {k}: expected equal shapes, got {sorted(shapes)}")
+                raise DataError(f"collate_frames: {k}: expected equal shapes, got {sorted(shapes)}")
             out[k] = torch.stack(vals)
         else:
             out[k] = vals

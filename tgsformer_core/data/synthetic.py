@@ -62,6 +62,7 @@ import torch
 from PIL import Image
 
 from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.errors import InputError
 from tgsformer_core.data._camera import default_intrinsics, grid_fov_mask
 from tgsformer_core.data._formats import (
     LOCAL_DIMS,
@@ -112,9 +113,9 @@ class SyntheticConfig:
 
 def scene_name(split: str, index: int) -> str:
     if split not in SPLIT_IDS:
-        raise ValueError(f"split: expected 'train' or 'val', got {split!r}")
+        raise InputError(f"split: expected 'train' or 'val', got {split!r}")
     if index < 0 or (split == "train" and index >= VAL_SCENE_OFFSET):
-        raise ValueError(f"index: expected 0..{VAL_SCENE_OFFSET - 1} for train, got {index}")
+        raise InputError(f"index: expected 0..{VAL_SCENE_OFFSET - 1} for train, got {index}")
     return f"scene{(VAL_SCENE_OFFSET if split == 'val' else 0) + index:04d}_00"
 
 
@@ -276,11 +277,11 @@ def generate_dataset(
 ) -> None:
     """Write the whole benchmark under ``out_dir`` (see the module docstring); scenes in parallel."""
     if n_train_scenes < 0 or n_val_scenes < 0:
-        raise ValueError(f"n_train_scenes, n_val_scenes: expected >= 0, got {n_train_scenes}, {n_val_scenes}")
+        raise InputError(f"n_train_scenes, n_val_scenes: expected >= 0, got {n_train_scenes}, {n_val_scenes}")
     if n_train_scenes > VAL_SCENE_OFFSET:
-        raise ValueError(f"n_train_scenes: expected <= {VAL_SCENE_OFFSET}, got {n_train_scenes}")
+        raise InputError(f"n_train_scenes: expected <= {VAL_SCENE_OFFSET}, got {n_train_scenes}")
     if frames_per_scene < 1:
-        raise ValueError(f"frames_per_scene: expected >= 1, got {frames_per_scene}")
+        raise InputError(f"frames_per_scene: expected >= 1, got {frames_per_scene}")
     cfg = dataclasses.replace(config or SyntheticConfig(), frames_per_scene=int(frames_per_scene), image_hw=tuple(image_hw))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

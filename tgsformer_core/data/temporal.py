@@ -15,6 +15,8 @@ from collections.abc import Iterator
 
 import torch
 
+from tgsformer_core.errors import InputError
+
 
 def pad_window(frames: list[int], start: int, stop: int, window: int) -> list[int]:
     """The window ``frames[start:stop]`` padded to ``window`` items with the rule above.
@@ -26,9 +28,9 @@ def pad_window(frames: list[int], start: int, stop: int, window: int) -> list[in
     """
     n = len(frames)
     if window < 1:
-        raise ValueError(f"window: expected >= 1, got {window}")
+        raise InputError(f"window: expected >= 1, got {window}")
     if not 0 <= start < stop <= n:
-        raise ValueError(f"start, stop: expected 0 <= start < stop <= {n}, got {start}, {stop}")
+        raise InputError(f"start, stop: expected 0 <= start < stop <= {n}, got {start}, {stop}")
     lo, hi = start, stop
     need = window - (hi - lo)
     while need > 0 and lo > 0:  # earlier neighbours first
@@ -64,7 +66,7 @@ class TemporalWindowSampler:
 
     def __init__(self, scene_of_index: list[str], window: int, shuffle: bool = True, seed: int = 0) -> None:
         if window < 1:
-            raise ValueError(f"window: expected >= 1, got {window}")
+            raise InputError(f"window: expected >= 1, got {window}")
         self.window = int(window)
         self.shuffle = bool(shuffle)
         self.seed = int(seed)

@@ -26,8 +26,14 @@ from typing import Any
 
 import torch
 
-from tgsformer_core.training.distributed import DistInfo, all_reduce_sum_, init_distributed, shard_indices, shutdown_distributed
 from tgsformer_core.evaluation.metrics import SSCMetrics, format_table
+from tgsformer_core.training.distributed import (
+    DistInfo,
+    all_reduce_sum_,
+    init_distributed,
+    shard_indices,
+    shutdown_distributed,
+)
 
 log = logging.getLogger("tgsformer.eval")
 
@@ -216,9 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_eval(args: argparse.Namespace) -> dict[str, Any]:
-    from tgsformer_core.models.checkpoint import shipped_checkpoint
     from tgsformer_core.data.embodied import EmbodiedScanNetDataset
     from tgsformer_core.data.occscannet import OccScanNetDataset
+    from tgsformer_core.models.checkpoint import shipped_checkpoint
 
     info = init_distributed(args.device)
     ckpt = args.checkpoint or shipped_checkpoint()

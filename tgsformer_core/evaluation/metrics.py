@@ -25,8 +25,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from tgsformer_core.geometry.camera import check_image_hw, in_frustum
 from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX, N_CLASSES
+from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.camera import check_image_hw, in_frustum
 from tgsformer_core.geometry.grid import VoxelGrid
 
 AbsentClassIoU = Literal["zero", "nan"]
@@ -55,15 +56,15 @@ class SSCMetrics:
         class_names: tuple[str, ...] | None = None,
     ) -> None:
         if not isinstance(n_classes, int) or n_classes < 2:
-            raise ValueError(f"n_classes: expected an int >= 2, got {n_classes!r}")
+            raise InputError(f"n_classes: expected an int >= 2, got {n_classes!r}")
         if not isinstance(ignore_index, int) or 0 <= ignore_index < n_classes:
-            raise ValueError(f"ignore_index: expected an int outside 0..{n_classes - 1}, got {ignore_index!r}")
+            raise InputError(f"ignore_index: expected an int outside 0..{n_classes - 1}, got {ignore_index!r}")
         if absent_class_iou not in ("zero", "nan"):
-            raise ValueError(f"absent_class_iou: expected 'zero' or 'nan', got {absent_class_iou!r}")
+            raise InputError(f"absent_class_iou: expected 'zero' or 'nan', got {absent_class_iou!r}")
         if class_names is None:
             class_names = CLASS_NAMES if n_classes == N_CLASSES else tuple(f"class_{i}" for i in range(n_classes))
         if len(class_names) != n_classes:
-            raise ValueError(f"class_names: expected {n_classes} names, got {len(class_names)}")
+            raise InputError(f"class_names: expected {n_classes} names, got {len(class_names)}")
         self.n_classes = n_classes
         self.ignore_index = ignore_index
         self.absent_class_iou = absent_class_iou
@@ -83,19 +84,19 @@ class SSCMetrics:
         """Add the voxels of one or more frames / scenes (any shape, e.g. ``[B, X, Y, Z]``)."""
         for name, t in (("pred", pred), ("target", target)):
             if not isinstance(t, Tensor):
-                raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+                raise TypeError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
             if t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
-                raise ValueError(f"{name}: expected integer labels, got {t.dtype}")
+                raise InputError(f"{name}: expected integer labels, got {t.dtype}")
         if pred.shape != target.shape:
-            raise ValueError(f"pred: expected the shape of target {list(target.shape)}, got {list(pred.shape)}")
+            raise InputError(f"pred: expected the shape of target {list(target.shape)}, got {list(pred.shape)}")
         if pred.device != target.device:
-            raise ValueError(f"pred: on {pred.device}, target on {target.device}")
+            raise InputError(f"pred: on {pred.device}, target on {target.device}")
         valid = target != self.ignore_index
         if mask is not None:
             if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
-                raise ValueError(f"mask: expected a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
+                raise InputError(f"mask: expected a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
             if mask.shape != target.shape:
-                raise ValueError(f"mask: expected the shape of target {list(target.shape)}, got {list(mask.shape)}")
+                raise InputError(f"mask: expected the shape of target {list(target.shape)}, got {list(mask.shape)}")
             valid = valid & mask.to(valid.device)
         t = target[valid].to(torch.int64)
         p = pred[valid].to(torch.int64)
@@ -106,7 +107,7 @@ class SSCMetrics:
             lo, hi = int(v.min()), int(v.max())
             if lo < 0 or hi >= C:
                 extra = f" or {self.ignore_index}" if name == "target" else ""
-                raise ValueError(f"{name}: expected labels in 0..{C - 1}{extra}, got values in [{lo}, {hi}]")
+                raise InputError(f"{name}: expected labels in 0..{C - 1}{extra}, got values in [{lo}, {hi}]")
         self._cm += torch.bincount(t * C + p, minlength=C * C).reshape(C, C).cpu()
 
     # -- counts and distribution -----------------------------------------------------------------
@@ -118,17 +119,17 @@ class SSCMetrics:
         """Replace the counts (e.g. by an all-reduced :meth:`counts_tensor`)."""
         C = self.n_classes
         if not isinstance(counts, Tensor) or counts.shape != (C, C):
-            raise ValueError(f"counts: expected a [{C}, {C}] tensor, got {getattr(counts, 'shape', type(counts).__name__)}")
+            raise InputError(f"counts: expected a [{C}, {C}] tensor, got {getattr(counts, 'shape', type(counts).__name__)}")
         if counts.is_floating_point() or counts.dtype == torch.bool:
-            raise ValueError(f"counts: expected integer counts, got {counts.dtype}")
+            raise InputError(f"counts: expected integer counts, got {counts.dtype}")
         if counts.numel() and int(counts.min()) < 0:
-            raise ValueError(f"counts: expected counts >= 0, got min {int(counts.min())}")
+            raise InputError(f"counts: expected counts >= 0, got min {int(counts.min())}")
         self._cm = counts.detach().to("cpu", torch.int64).clone()
 
     def merge(self, other: "SSCMetrics") -> "SSCMetrics":
         """Add another accumulator's counts to this one (in place); returns self."""
         if not isinstance(other, SSCMetrics) or other.n_classes != self.n_classes or other.ignore_index != self.ignore_index:
-            raise ValueError(f"other: expected SSCMetrics with n_classes={self.n_classes}, ignore_index={self.ignore_index}")
+            raise InputError(f"other: expected SSCMetrics with n_classes={self.n_classes}, ignore_index={self.ignore_index}")
         self._cm += other._cm
         return self
 
@@ -201,7 +202,7 @@ def format_table(results: dict, title: str = "") -> str:
     """
     for k in ("iou", "miou", "per_class"):
         if k not in results:
-            raise ValueError(f"results: expected SSCMetrics.compute() output with key {k!r}, got keys {sorted(results)}")
+            raise InputError(f"results: expected SSCMetrics.compute() output with key {k!r}, got keys {sorted(results)}")
     pct = lambda v: "-" if v is None or math.isnan(v) else f"{100.0 * v:.2f}"  # noqa: E731
     names = list(results["per_class"])
     head = ["Method", "IoU", *names, "mIoU"]
@@ -223,11 +224,11 @@ def fov_mask(
     The local "fov" protocol (MonoScene / ISO style); computed in float64 on ``K``'s device.
     """
     if not isinstance(grid, VoxelGrid):
-        raise ValueError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
+        raise TypeError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
     if not isinstance(K, Tensor) or K.shape != (3, 3):
-        raise ValueError(f"K: expected a [3, 3] tensor, got {getattr(K, 'shape', type(K).__name__)}")
+        raise InputError(f"K: expected a [3, 3] tensor, got {getattr(K, 'shape', type(K).__name__)}")
     if not isinstance(T_world_cam, Tensor) or T_world_cam.shape != (4, 4):
-        raise ValueError(f"T_world_cam: expected a [4, 4] tensor, got {getattr(T_world_cam, 'shape', type(T_world_cam).__name__)}")
+        raise InputError(f"T_world_cam: expected a [4, 4] tensor, got {getattr(T_world_cam, 'shape', type(T_world_cam).__name__)}")
     H, W = check_image_hw(image_hw)
 
     Kd = K.detach().double()

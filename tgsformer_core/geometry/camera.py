@@ -7,15 +7,17 @@ from typing import Sequence
 
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 
 def check_image_hw(image_hw: Sequence[int]) -> tuple[int, int]:
     """``(H, W)`` as positive ints, or a ``ValueError`` naming ``image_hw``."""
     try:
         H, W = (int(s) for s in image_hw)
     except (TypeError, ValueError):
-        raise ValueError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}") from None
+        raise InputError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}") from None
     if H <= 0 or W <= 0:
-        raise ValueError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}")
+        raise InputError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}")
     return H, W
 
 

@@ -19,6 +19,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
 
 KEY_BITS = 21
@@ -52,10 +53,10 @@ def pack_keys(keys: Tensor) -> Tensor:  # [N, 3] int64 -> [N] int64
         ValueError: a key lies outside ``[-2**20, 2**20)`` (more than ~125 km at 0.12 m voxels).
     """
     if keys.dim() != 2 or keys.shape[1] != 3:
-        raise ValueError(f"keys: expected [N, 3], got {list(keys.shape)}")
+        raise InputError(f"keys: expected [N, 3], got {list(keys.shape)}")
     if not keys_in_packing_range(keys):
         lo, hi = int(keys.min()), int(keys.max())
-        raise ValueError(f"keys: expected every voxel index in [{-_KEY_OFFSET}, {_KEY_OFFSET}), got [{lo}, {hi}]")
+        raise InputError(f"keys: expected every voxel index in [{-_KEY_OFFSET}, {_KEY_OFFSET}), got [{lo}, {hi}]")
     k = keys + _KEY_OFFSET
     return (k[:, 0] << (2 * KEY_BITS)) | (k[:, 1] << KEY_BITS) | k[:, 2]
 
@@ -70,9 +71,9 @@ def _check_scalar(name: str, value: float) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}") from None
+        raise InputError(f"{name}: expected a positive number, got {value!r}") from None
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
+        raise InputError(f"{name}: expected a finite number > 0, got {value!r}")
     return v
 
 
@@ -80,9 +81,9 @@ def _check_origin(origin_m: Sequence[float]) -> tuple[float, float, float]:
     try:
         origin = tuple(float(v) for v in (origin_m.tolist() if hasattr(origin_m, "tolist") else origin_m))
     except (TypeError, ValueError):
-        raise ValueError(f"origin_m: expected 3 finite metres, got {origin_m!r}") from None
+        raise InputError(f"origin_m: expected 3 finite metres, got {origin_m!r}") from None
     if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
-        raise ValueError(f"origin_m: expected 3 finite metres, got {origin_m!r}")
+        raise InputError(f"origin_m: expected 3 finite metres, got {origin_m!r}")
     return origin  # type: ignore[return-value]
 
 
@@ -113,21 +114,21 @@ def voxel_fusion(
         ValueError: bad ``confidence`` shape / dtype / values, or non-positive size / temperature.
     """
     if not isinstance(gs, GaussianSet):
-        raise ValueError(f"gs: expected a GaussianSet, got {type(gs).__name__}")
+        raise TypeError(f"gs: expected a GaussianSet, got {type(gs).__name__}")
     voxel_size_m = _check_scalar("voxel_size_m", voxel_size_m)
     temperature = _check_scalar("temperature", temperature)
     origin = _check_origin(origin_m)
     n = len(gs)
     if not isinstance(confidence, Tensor):
-        raise ValueError(f"confidence: expected a torch.Tensor, got {type(confidence).__name__}")
+        raise TypeError(f"confidence: expected a torch.Tensor, got {type(confidence).__name__}")
     if confidence.shape != (n,):
-        raise ValueError(f"confidence: expected shape [{n}] (one per Gaussian), got {list(confidence.shape)}")
+        raise InputError(f"confidence: expected shape [{n}] (one per Gaussian), got {list(confidence.shape)}")
     if not confidence.is_floating_point():
-        raise ValueError(f"confidence: expected a floating dtype, got {confidence.dtype}")
+        raise InputError(f"confidence: expected a floating dtype, got {confidence.dtype}")
     if confidence.device != gs.device:
-        raise ValueError(f"confidence: on {confidence.device}, Gaussians on {gs.device}")
+        raise InputError(f"confidence: on {confidence.device}, Gaussians on {gs.device}")
     if n and not bool(torch.isfinite(confidence).all()):
-        raise ValueError("confidence: contains NaN or Inf")
+        raise InputError("confidence: contains NaN or Inf")
 
     keys = voxel_keys(gs.means, voxel_size_m, origin)  # [N, 3]
     if n == 0:

@@ -12,6 +12,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 ConfidenceTransform = Literal["power", "sharp_sigmoid"]
 
 
@@ -41,18 +43,18 @@ def primitive_confidence(
         beta, gamma: slope and centre (nats) of the sharp sigmoid (supplementary: 10, 1.5).
     """
     if sem_logits.dim() != 2:
-        raise ValueError(f"sem_logits: expected [N, C-1], got {list(sem_logits.shape)}")
+        raise InputError(f"sem_logits: expected [N, C-1], got {list(sem_logits.shape)}")
     if opacities.shape != sem_logits.shape[:1]:
-        raise ValueError(f"opacities: expected [{sem_logits.shape[0]}], got {list(opacities.shape)}")
+        raise InputError(f"opacities: expected [{sem_logits.shape[0]}], got {list(opacities.shape)}")
     if h_max <= 0:
-        raise ValueError(f"h_max: expected > 0, got {h_max}")
+        raise InputError(f"h_max: expected > 0, got {h_max}")
     if p <= 0:
-        raise ValueError(f"p: expected > 0, got {p}")
+        raise InputError(f"p: expected > 0, got {p}")
     H = semantic_entropy(sem_logits)
     if transform == "power":
         c_sem = (1.0 - torch.clamp(H / h_max, max=1.0)).pow(p)
     elif transform == "sharp_sigmoid":
         c_sem = torch.sigmoid(-beta * (H - gamma))
     else:
-        raise ValueError(f"transform: expected 'power' or 'sharp_sigmoid', got {transform!r}")
+        raise InputError(f"transform: expected 'power' or 'sharp_sigmoid', got {transform!r}")
     return c_sem * opacities

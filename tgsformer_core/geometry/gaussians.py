@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.errors import InputError
 
 UNIT_QUAT_TOL = 1e-3
 """Largest accepted deviation of ``|q|`` from 1 where unit quaternions are required."""
@@ -93,16 +94,16 @@ def inverse_covariance(scales: Tensor, rotations: Tensor) -> Tensor:
 
 def _check(name: str, t: object, shape: tuple, n: int | None) -> None:
     if not isinstance(t, Tensor):
-        raise ValueError(f"GaussianSet.{name}: expected a torch.Tensor, got {type(t).__name__}")
+        raise TypeError(f"GaussianSet.{name}: expected a torch.Tensor, got {type(t).__name__}")
     if not t.is_floating_point():
-        raise ValueError(f"GaussianSet.{name}: expected a floating dtype, got {t.dtype}")
+        raise InputError(f"GaussianSet.{name}: expected a floating dtype, got {t.dtype}")
     if t.dim() != len(shape) or any(s is not None and s != a for s, a in zip(shape, t.shape)):
         want = "[" + ", ".join("N" if s is None else str(s) for s in shape) + "]"
-        raise ValueError(f"GaussianSet.{name}: expected shape {want}, got {list(t.shape)}")
+        raise InputError(f"GaussianSet.{name}: expected shape {want}, got {list(t.shape)}")
     if n is not None and t.shape[0] != n:
-        raise ValueError(f"GaussianSet.{name}: expected {n} rows like means, got {t.shape[0]}")
+        raise InputError(f"GaussianSet.{name}: expected {n} rows like means, got {t.shape[0]}")
     if t.numel() and not bool(torch.isfinite(t).all()):
-        raise ValueError(f"GaussianSet.{name}: contains NaN or Inf")
+        raise InputError(f"GaussianSet.{name}: contains NaN or Inf")
 
 
 @dataclass
@@ -141,24 +142,24 @@ class GaussianSet:
             if t is None:
                 continue
             if t.device != self.means.device:
-                raise ValueError(f"GaussianSet.{f.name}: on {t.device}, means on {self.means.device}")
+                raise InputError(f"GaussianSet.{f.name}: on {t.device}, means on {self.means.device}")
             if t.dtype != self.means.dtype:
-                raise ValueError(f"GaussianSet.{f.name}: dtype {t.dtype}, means have {self.means.dtype}")
+                raise InputError(f"GaussianSet.{f.name}: dtype {t.dtype}, means have {self.means.dtype}")
         if n == 0:
             return
         with torch.no_grad():
             smin = float(self.scales.min())
             if smin <= 0:
-                raise ValueError(f"GaussianSet.scales: expected > 0 metres, got min {smin:g}")
+                raise InputError(f"GaussianSet.scales: expected > 0 metres, got min {smin:g}")
             qdev = float((self.rotations.norm(dim=-1) - 1).abs().max())
             if qdev > UNIT_QUAT_TOL:
-                raise ValueError(
+                raise InputError(
                     f"GaussianSet.rotations: expected unit quaternions (|q|-1 <= {UNIT_QUAT_TOL}), "
                     f"got max deviation {qdev:.3g}; normalise with normalize_quat()"
                 )
             omin, omax = float(self.opacities.min()), float(self.opacities.max())
             if omin < 0 or omax > 1:
-                raise ValueError(f"GaussianSet.opacities: expected values in [0, 1], got [{omin:g}, {omax:g}]")
+                raise InputError(f"GaussianSet.opacities: expected values in [0, 1], got [{omin:g}, {omax:g}]")
 
     # -- container protocol ------------------------------------------------------------------
     def __len__(self) -> int:
@@ -196,7 +197,7 @@ class GaussianSet:
         kw = {f.name: getattr(self, f.name) for f in fields(self)}
         unknown = set(changes) - set(kw)
         if unknown:
-            raise ValueError(f"GaussianSet.replace: unknown fields {sorted(unknown)}")
+            raise InputError(f"GaussianSet.replace: unknown fields {sorted(unknown)}")
         kw.update(changes)
         return GaussianSet(**kw)
 
@@ -219,8 +220,8 @@ class GaussianSet:
         """Concatenate along N. Either every set has features of one width or none has."""
         sets = list(sets)
         if not sets:
-            raise ValueError("GaussianSet.cat: expected at least one set")
+            raise InputError("GaussianSet.cat: expected at least one set")
         has_feat = {s.features is not None for s in sets}
         if len(has_feat) != 1:
-            raise ValueError("GaussianSet.cat: some sets have features and some do not")
+            raise InputError("GaussianSet.cat: some sets have features and some do not")
         return GaussianSet(**{f.name: (None if getattr(sets[0], f.name) is None else torch.cat([getattr(s, f.name) for s in sets])) for f in fields(GaussianSet)})

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 
 @dataclass(frozen=True)
 class VoxelGrid:
@@ -31,11 +33,11 @@ class VoxelGrid:
         origin = tuple(float(v) for v in (origin_m.tolist() if hasattr(origin_m, "tolist") else origin_m))
         dims_t = tuple(int(v) for v in (dims.tolist() if hasattr(dims, "tolist") else dims))
         if len(origin) != 3 or not all(map(torch.isfinite, torch.tensor(origin))):
-            raise ValueError(f"VoxelGrid.origin_m: expected 3 finite metres, got {origin_m!r}")
+            raise InputError(f"VoxelGrid.origin_m: expected 3 finite metres, got {origin_m!r}")
         if not (float(voxel_size_m) > 0) or voxel_size_m != voxel_size_m:
-            raise ValueError(f"VoxelGrid.voxel_size_m: expected > 0, got {voxel_size_m!r}")
+            raise InputError(f"VoxelGrid.voxel_size_m: expected > 0, got {voxel_size_m!r}")
         if len(dims_t) != 3 or min(dims_t) <= 0:
-            raise ValueError(f"VoxelGrid.dims: expected 3 positive ints, got {dims!r}")
+            raise InputError(f"VoxelGrid.dims: expected 3 positive ints, got {dims!r}")
         object.__setattr__(self, "origin_m", origin)
         object.__setattr__(self, "voxel_size_m", float(voxel_size_m))
         object.__setattr__(self, "dims", dims_t)

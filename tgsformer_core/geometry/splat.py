@@ -57,6 +57,7 @@ from dataclasses import dataclass, fields
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, covariance
 from tgsformer_core.geometry.grid import VoxelGrid
 
@@ -76,34 +77,34 @@ _SLACK_VOXELS = 1e-3
 def _check_radius(radius_sigma: float) -> float:
     r = float(radius_sigma)
     if not (math.isfinite(r) and r > 0):
-        raise ValueError(f"radius_sigma: expected a finite value > 0, got {radius_sigma!r}")
+        raise InputError(f"radius_sigma: expected a finite value > 0, got {radius_sigma!r}")
     return r
 
 
 def _check_budget(max_pairs_per_chunk: int) -> int:
     if isinstance(max_pairs_per_chunk, bool) or not isinstance(max_pairs_per_chunk, numbers.Integral) or max_pairs_per_chunk < 1:
-        raise ValueError(f"max_pairs_per_chunk: expected an int >= 1, got {max_pairs_per_chunk!r}")
+        raise InputError(f"max_pairs_per_chunk: expected an int >= 1, got {max_pairs_per_chunk!r}")
     return int(max_pairs_per_chunk)
 
 
 def _check_gaussians(gs: GaussianSet) -> None:
     if not isinstance(gs, GaussianSet):
-        raise ValueError(f"gs: expected a GaussianSet, got {type(gs).__name__}")
+        raise TypeError(f"gs: expected a GaussianSet, got {type(gs).__name__}")
 
 
 def _check_points(points: Tensor, gs: GaussianSet) -> None:
     if not isinstance(points, Tensor):
-        raise ValueError(f"points: expected a torch.Tensor [P, 3], got {type(points).__name__}")
+        raise TypeError(f"points: expected a torch.Tensor [P, 3], got {type(points).__name__}")
     if points.dim() != 2 or points.shape[1] != 3:
-        raise ValueError(f"points: expected shape [P, 3], got {list(points.shape)}")
+        raise InputError(f"points: expected shape [P, 3], got {list(points.shape)}")
     if not points.is_floating_point():
-        raise ValueError(f"points: expected a floating dtype, got {points.dtype}")
+        raise InputError(f"points: expected a floating dtype, got {points.dtype}")
     if points.dtype != gs.dtype or points.device != gs.device:
-        raise ValueError(
+        raise InputError(
             f"points: expected dtype {gs.dtype} on {gs.device} like the Gaussians, got {points.dtype} on {points.device}"
         )
     if points.numel() and not bool(torch.isfinite(points).all()):
-        raise ValueError("points: expected finite world coordinates, got NaN or Inf")
+        raise InputError("points: expected finite world coordinates, got NaN or Inf")
 
 
 # --------------------------------------------------------------------------------------------
@@ -355,7 +356,7 @@ def splat_to_grid(
     """
     _check_gaussians(gs)
     if not isinstance(grid, VoxelGrid):
-        raise ValueError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
+        raise TypeError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
     radius_sigma = _check_radius(radius_sigma)
     budget = _check_budget(max_pairs_per_chunk)
     acc = _Accumulators(grid.num_voxels, gs.sem_logits.shape[1], gs.means)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from tgsformer_core.errors import InputError
+
 
 @dataclass
 class Frame:
@@ -32,18 +34,18 @@ class Frame:
 
     def __post_init__(self) -> None:
         if self.image.dim() != 4 or self.image.shape[1] != 3:
-            raise ValueError(f"Frame.image: expected [B, 3, H, W], got {list(self.image.shape)}")
+            raise InputError(f"Frame.image: expected [B, 3, H, W], got {list(self.image.shape)}")
         B, _, H, W = self.image.shape
         if self.K.shape != (B, 3, 3):
-            raise ValueError(f"Frame.K: expected [{B}, 3, 3], got {list(self.K.shape)}")
+            raise InputError(f"Frame.K: expected [{B}, 3, 3], got {list(self.K.shape)}")
         if self.T_world_cam.shape != (B, 4, 4):
-            raise ValueError(f"Frame.T_world_cam: expected [{B}, 4, 4], got {list(self.T_world_cam.shape)}")
+            raise InputError(f"Frame.T_world_cam: expected [{B}, 4, 4], got {list(self.T_world_cam.shape)}")
         if not bool(torch.isfinite(self.T_world_cam).all()):
-            raise ValueError("Frame.T_world_cam: contains NaN or Inf")
+            raise InputError("Frame.T_world_cam: contains NaN or Inf")
         if not bool(torch.isfinite(self.K).all()):
-            raise ValueError("Frame.K: contains NaN or Inf")
+            raise InputError("Frame.K: contains NaN or Inf")
         if self.depth is not None and self.depth.shape != (B, 1, H, W):
-            raise ValueError(f"Frame.depth: expected [{B}, 1, {H}, {W}], got {list(self.depth.shape)}")
+            raise InputError(f"Frame.depth: expected [{B}, 1, {H}, {W}], got {list(self.depth.shape)}")
 
     @property
     def batch_size(self) -> int:

@@ -34,9 +34,17 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 from torch import Tensor
 
-from tgsformer_core.geometry.camera import check_image_hw, in_frustum, project_to_image  # noqa: F401  (re-exported: memory.in_frustum)
-from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys, voxel_fusion, voxel_keys
+from tgsformer_core.checks import check_positive
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.errors import InputError, MapFileError
+from tgsformer_core.geometry.camera import check_image_hw, in_frustum, project_to_image  # noqa: F401  (re-exported: memory.in_frustum)
+from tgsformer_core.geometry.cavf import (
+    keys_in_packing_range,
+    pack_keys,
+    unpack_keys,
+    voxel_fusion,
+    voxel_keys,
+)
 from tgsformer_core.geometry.confidence import primitive_confidence
 from tgsformer_core.geometry.gaussians import GaussianSet
 
@@ -51,31 +59,30 @@ _TENSOR_NAMES = ("means", "scales", "rotations", "opacities", "sem_logits")
 
 
 def _positive(name: str, value: float) -> float:
+    # memory sizes arrive from ROS parameters and YAML as any number type: a wrong type is a
+    # value error here, as it always was
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
-    return v
+        return check_positive(name, value)
+    except TypeError as err:
+        raise InputError(str(err)) from err
 
 
 def _check_camera(K: Tensor, T_world_cam: Tensor, image_hw: Sequence[int], near_m: float, far_m: float) -> tuple[int, int]:
     if not isinstance(K, Tensor) or K.shape != (3, 3):
-        raise ValueError(f"K: expected a [3, 3] tensor, got {getattr(K, 'shape', type(K).__name__)}")
+        raise InputError(f"K: expected a [3, 3] tensor, got {getattr(K, 'shape', type(K).__name__)}")
     if not isinstance(T_world_cam, Tensor) or T_world_cam.shape != (4, 4):
-        raise ValueError(f"T_world_cam: expected a [4, 4] tensor, got {getattr(T_world_cam, 'shape', type(T_world_cam).__name__)}")
+        raise InputError(f"T_world_cam: expected a [4, 4] tensor, got {getattr(T_world_cam, 'shape', type(T_world_cam).__name__)}")
     if not bool(torch.isfinite(K).all()) or not bool(torch.isfinite(T_world_cam).all()):
-        raise ValueError("K / T_world_cam: contain NaN or Inf")
+        raise InputError("K / T_world_cam: contain NaN or Inf")
     last = K[2].detach().cpu().double()
     if not torch.allclose(last, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), atol=1e-6):
-        raise ValueError(f"K: expected last row (0, 0, 1) of a pinhole camera, got {last.tolist()}")
+        raise InputError(f"K: expected last row (0, 0, 1) of a pinhole camera, got {last.tolist()}")
     if float(K[0, 0]) <= 0 or float(K[1, 1]) <= 0:
-        raise ValueError(f"K: expected fx, fy > 0, got fx={float(K[0, 0]):g}, fy={float(K[1, 1]):g}")
+        raise InputError(f"K: expected fx, fy > 0, got fx={float(K[0, 0]):g}, fy={float(K[1, 1]):g}")
     H, W = check_image_hw(image_hw)
     near_m, far_m = float(near_m), float(far_m)
     if not (math.isfinite(near_m) and math.isfinite(far_m) and 0 <= near_m < far_m):
-        raise ValueError(f"near_m, far_m: expected 0 <= near_m < far_m (finite), got {near_m!r}, {far_m!r}")
+        raise InputError(f"near_m, far_m: expected 0 <= near_m < far_m (finite), got {near_m!r}, {far_m!r}")
     return H, W
 
 
@@ -116,16 +123,16 @@ class GaussianMemory:
         self.confidence_p = _positive("confidence_p", confidence_p)
         self.confidence_h_max = _positive("confidence_h_max", confidence_h_max)
         if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 0:
-            raise ValueError(f"feature_dim: expected an int >= 0, got {feature_dim!r}")
+            raise InputError(f"feature_dim: expected an int >= 0, got {feature_dim!r}")
         self.feature_dim = feature_dim
         self._cell_voxels = max(1, round(_positive("cell_size_m", cell_size_m) / self.voxel_size_m))
         self.cell_size_m = self._cell_voxels * self.voxel_size_m
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise ValueError(f"dtype: expected a floating torch.dtype, got {dtype!r}")
+            raise InputError(f"dtype: expected a floating torch.dtype, got {dtype!r}")
         self.device = torch.device(device)
         self.dtype = dtype
         if not isinstance(initial_capacity, int) or initial_capacity < 1:
-            raise ValueError(f"initial_capacity: expected an int >= 1, got {initial_capacity!r}")
+            raise InputError(f"initial_capacity: expected an int >= 1, got {initial_capacity!r}")
         self._initial_capacity = initial_capacity
         self._epoch = 0
         self._alloc_storage(initial_capacity)
@@ -265,32 +272,32 @@ class GaussianMemory:
     # -- validation --------------------------------------------------------------------------
     def _check_set(self, gs: GaussianSet, name: str) -> tuple[GaussianSet, Tensor]:
         if not isinstance(gs, GaussianSet):
-            raise ValueError(f"{name}: expected a GaussianSet, got {type(gs).__name__}")
+            raise TypeError(f"{name}: expected a GaussianSet, got {type(gs).__name__}")
         if gs.feature_dim != self.feature_dim:
-            raise ValueError(f"{name}.features: expected feature_dim {self.feature_dim} (memory), got {gs.feature_dim}")
+            raise InputError(f"{name}.features: expected feature_dim {self.feature_dim} (memory), got {gs.feature_dim}")
         gs = gs.detach().to(device=self.device, dtype=self.dtype)
         keys = voxel_keys(gs.means, self.voxel_size_m)
         if not keys_in_packing_range(keys):
             far = float(gs.means.abs().max())
-            raise ValueError(f"{name}.means: expected within ~{(1 << 20) * self.voxel_size_m:.0f} m of the origin, got |x| up to {far:.0f} m")
+            raise InputError(f"{name}.means: expected within ~{(1 << 20) * self.voxel_size_m:.0f} m of the origin, got |x| up to {far:.0f} m")
         return gs, pack_keys(keys)
 
     def _resolve_handles(self, handles: Tensor) -> Tensor:
         if not isinstance(handles, Tensor):
-            raise ValueError(f"handles: expected a [K] int64 tensor from query_fov, got {type(handles).__name__}")
+            raise TypeError(f"handles: expected a [K] int64 tensor from query_fov, got {type(handles).__name__}")
         if handles.dim() != 1 or handles.dtype != torch.int64:
-            raise ValueError(f"handles: expected a [K] int64 tensor from query_fov, got {list(handles.shape)} {handles.dtype}")
+            raise InputError(f"handles: expected a [K] int64 tensor from query_fov, got {list(handles.shape)} {handles.dtype}")
         h = handles.to(self.device)
         if h.numel() == 0:
             return h
         epochs = h >> _SLOT_BITS
         if bool((epochs != self._epoch).any()):
-            raise ValueError("handles: stale or unknown (handles are valid only until the next update/insert/reset/load)")
+            raise InputError("handles: stale or unknown (handles are valid only until the next update/insert/reset/load)")
         slots = h & _SLOT_MASK
         if bool((slots >= self._high).any()) or not bool(self._alive[slots].all()):
-            raise ValueError("handles: unknown slot ids (not returned by query_fov on this memory)")
+            raise InputError("handles: unknown slot ids (not returned by query_fov on this memory)")
         if torch.unique(slots).numel() != slots.numel():
-            raise ValueError("handles: expected each handle at most once, got duplicates")
+            raise InputError("handles: expected each handle at most once, got duplicates")
         return slots
 
     # -- public API --------------------------------------------------------------------------
@@ -342,7 +349,7 @@ class GaussianMemory:
         """
         H, W = _check_camera(K, T_world_cam, image_hw, near_m, far_m)
         if method not in ("index", "brute_force"):
-            raise ValueError(f"method: expected 'index' or 'brute_force', got {method!r}")
+            raise InputError(f"method: expected 'index' or 'brute_force', got {method!r}")
         K = K.detach().to(self.device, self.dtype)
         T = T_world_cam.detach().to(self.device, self.dtype)
         if method == "brute_force" or self._n_live == 0:
@@ -497,44 +504,44 @@ class GaussianMemory:
                 metadata = f.metadata() or {}
                 tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as e:  # safetensors raises its own error types for corrupt headers / data
-            raise ValueError(f"{path}: not a readable safetensors file (corrupted or truncated?): {e}") from e
+            raise MapFileError(f"{path}: not a readable safetensors file (corrupted or truncated?): {e}") from e
         if metadata.get("format") != FORMAT_NAME:
-            raise ValueError(f"{path}: metadata 'format': expected {FORMAT_NAME!r}, got {metadata.get('format')!r}")
+            raise MapFileError(f"{path}: metadata 'format': expected {FORMAT_NAME!r}, got {metadata.get('format')!r}")
         try:
             version = int(metadata.get("format_version", ""))
             config = json.loads(metadata["config"])
             count = int(metadata["count"])
         except (KeyError, ValueError, TypeError) as e:
-            raise ValueError(f"{path}: corrupted metadata ({e!r})") from e
+            raise MapFileError(f"{path}: corrupted metadata ({e!r})") from e
         if version > FORMAT_VERSION or version < 1:
-            raise ValueError(f"{path}: format_version: expected 1..{FORMAT_VERSION}, got {version}")
+            raise MapFileError(f"{path}: format_version: expected 1..{FORMAT_VERSION}, got {version}")
         want_cfg = {"voxel_size_m", "temperature", "confidence_p", "confidence_h_max", "feature_dim", "cell_size_m"}
         if isinstance(config, dict):
             config.setdefault("fuse", True)
         if not isinstance(config, dict) or set(config) != want_cfg | {"fuse"}:
-            raise ValueError(f"{path}: metadata 'config': expected keys {sorted(want_cfg)}, got {config!r}")
+            raise MapFileError(f"{path}: metadata 'config': expected keys {sorted(want_cfg)}, got {config!r}")
         D = config["feature_dim"]
         if feature_dim is not None and D != feature_dim:
-            raise ValueError(f"{path}: feature_dim: expected {feature_dim}, the file holds {D}")
+            raise MapFileError(f"{path}: feature_dim: expected {feature_dim}, the file holds {D}")
         want_t = set(_TENSOR_NAMES) | {"keys"} | ({"features"} if D else set())
         if set(tensors) != want_t:
-            raise ValueError(f"{path}: tensors: expected {sorted(want_t)}, got {sorted(tensors)}")
+            raise MapFileError(f"{path}: tensors: expected {sorted(want_t)}, got {sorted(tensors)}")
         if tensors["means"].shape[0] != count:
-            raise ValueError(f"{path}: count: metadata says {count}, means hold {tensors['means'].shape[0]}")
+            raise MapFileError(f"{path}: count: metadata says {count}, means hold {tensors['means'].shape[0]}")
         try:
             gs = GaussianSet(**{k: tensors[k] for k in _TENSOR_NAMES}, features=tensors.get("features"))
         except ValueError as e:
-            raise ValueError(f"{path}: invalid primitives: {e}") from e
+            raise MapFileError(f"{path}: invalid primitives: {e}") from e
         try:
             mem = cls(**config, device=device, dtype=dtype or gs.dtype)
         except ValueError as e:
-            raise ValueError(f"{path}: invalid config: {e}") from e
+            raise MapFileError(f"{path}: invalid config: {e}") from e
         stored = tensors["keys"]
         file_keys = voxel_keys(gs.means, mem.voxel_size_m)  # in the file's dtype
         if stored.dtype != torch.int64 or stored.shape != (count, 3) or not torch.equal(file_keys, stored):
-            raise ValueError(f"{path}: corrupted: stored voxel keys do not match floor(means / voxel_size_m)")
+            raise MapFileError(f"{path}: corrupted: stored voxel keys do not match floor(means / voxel_size_m)")
         if mem.fuse and count and torch.unique(stored, dim=0).shape[0] != count:
-            raise ValueError(f"{path}: corrupted: several primitives share a voxel")
+            raise MapFileError(f"{path}: corrupted: several primitives share a voxel")
         gs, packed = mem._check_set(gs, str(path))
         mem._ensure_capacity(count)
         if not mem.fuse or torch.unique(packed).numel() == packed.numel():

@@ -21,7 +21,12 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from torch import nn
 
-from tgsformer_core.models.config import TGSFormerConfig, config_from_yaml, config_to_yaml
+from tgsformer_core.errors import CheckpointError, InputError
+from tgsformer_core.models.config import (
+    TGSFormerConfig,
+    config_from_yaml,
+    config_to_yaml,
+)
 
 WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.yaml"
@@ -30,8 +35,6 @@ SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 """Where checkpoints shipped with the package live (``<preset>/model.safetensors``)."""
 
 
-class CheckpointError(ValueError):
-    """A checkpoint is missing, malformed or does not match the model."""
 
 
 def _weights_path(path: str | Path) -> Path:
@@ -125,7 +128,7 @@ def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.de
     missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
     bad = [k for k in unexpected if not k.startswith("dte.")]
     if missing or bad:
-        raise ValueError(f"variant config does not fit the checkpoint: missing {missing[:5]}, unexpected {bad[:5]}")
+        raise InputError(f"variant config does not fit the checkpoint: missing {missing[:5]}, unexpected {bad[:5]}")
     return new.eval()
 
 

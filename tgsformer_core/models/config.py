@@ -12,7 +12,6 @@ docstring says so.
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,12 +19,13 @@ from typing import Any, Literal, Mapping
 
 import yaml
 
+from tgsformer_core.checks import check_positive
+from tgsformer_core.errors import ConfigError
+
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 """Folder of the built-in presets (``paper.yaml``, ``tiny.yaml``)."""
 
 
-class ConfigError(ValueError):
-    """A configuration value or key is invalid (a ``ValueError``)."""
 
 
 def _choice(owner: str, name: str, value: Any, allowed: tuple) -> None:
@@ -34,10 +34,10 @@ def _choice(owner: str, name: str, value: Any, allowed: tuple) -> None:
 
 
 def _positive(owner: str, name: str, value: Any, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        raise ConfigError(f"{owner}.{name}: expected a finite number {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    try:
+        check_positive(f"{owner}.{name}", value, allow_zero=allow_zero, error=ConfigError)
+    except TypeError as err:  # configs come from YAML: a wrong type is a config error too
+        raise ConfigError(str(err)) from err
 
 
 def _int_tuple(owner: str, name: str, value: Any, length: int | None = None) -> tuple[int, ...]:

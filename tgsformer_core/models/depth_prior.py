@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.models.config import DepthPriorConfig
 from tgsformer_core.models.image_encoder import IMAGENET_MEAN, IMAGENET_STD
 
@@ -82,13 +83,13 @@ class DepthPrior(nn.Module):
     def forward(self, image: Tensor, depth: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``image: [B, 3, H, W] RGB 0..1``, ``depth: [B, 1, H, W] metres or None``."""
         if image.dim() != 4 or image.shape[1] != 3:
-            raise ValueError(f"image: expected [B, 3, H, W], got {list(image.shape)}")
+            raise InputError(f"image: expected [B, 3, H, W], got {list(image.shape)}")
         B, _, H, W = image.shape
         if self.cfg.source == "sensor":
             if depth is None:
-                raise ValueError("depth: expected a [B, 1, H, W] metric depth image for DepthPriorConfig.source='sensor', got None")
+                raise InputError("depth: expected a [B, 1, H, W] metric depth image for DepthPriorConfig.source='sensor', got None")
             if depth.shape != (B, 1, H, W):
-                raise ValueError(f"depth: expected [{B}, 1, {H}, {W}], got {list(depth.shape)}")
+                raise InputError(f"depth: expected [{B}, 1, {H}, {W}], got {list(depth.shape)}")
             d = sanitize_depth(depth)
             valid = (d > 0).to(image.dtype)
             x = torch.cat([(image - self.mean) / self.std, d / self.cfg.sensor_depth_scale_m, valid], dim=1)
@@ -111,13 +112,17 @@ class DepthPrior(nn.Module):
 
 def build_depth_anything(cfg: DepthPriorConfig, load_pretrained: bool = True) -> nn.Module:
     """A ``DepthAnythingForDepthEstimation``: from ``cfg.local_path`` (offline) or from the config fields."""
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config  # lazily
+    from transformers import (  # lazily
+        DepthAnythingConfig,
+        DepthAnythingForDepthEstimation,
+        Dinov2Config,
+    )
 
     if cfg.local_path:
         has_cfg = (Path(cfg.local_path) / "config.json").is_file()
         if load_pretrained:
             if not has_cfg:
-                raise ValueError(f"DepthPriorConfig.local_path: expected a folder with config.json and model.safetensors, got {cfg.local_path!r}")
+                raise InputError(f"DepthPriorConfig.local_path: expected a folder with config.json and model.safetensors, got {cfg.local_path!r}")
             return DepthAnythingForDepthEstimation.from_pretrained(cfg.local_path, local_files_only=True)
         if has_cfg:  # architecture of the local model, weights to come from a checkpoint
             return DepthAnythingForDepthEstimation(DepthAnythingConfig.from_pretrained(cfg.local_path, local_files_only=True))

@@ -33,10 +33,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys
+from tgsformer_core.geometry.gaussians import (
+    GaussianSet,
+    quat_multiply,
+    quat_to_rotmat,
+    rotmat_to_quat,
+)
 from tgsformer_core.models.config import EncoderBlockConfig, LifterConfig
-from tgsformer_core.geometry.gaussians import GaussianSet, quat_multiply, quat_to_rotmat, rotmat_to_quat
 from tgsformer_core.models.refine import RefinementHead, apply_refinement
 
 NEIGHBOUR_OFFSETS = torch.tensor(list(itertools.product((-1, 0, 1), repeat=3)), dtype=torch.int64)
@@ -61,7 +67,7 @@ class CameraContext:
 
     def __post_init__(self) -> None:
         if self.K.shape != (3, 3) or self.T_world_cam.shape != (4, 4):
-            raise ValueError(f"CameraContext: expected K [3, 3] and T_world_cam [4, 4], got {list(self.K.shape)} and {list(self.T_world_cam.shape)}")
+            raise InputError(f"CameraContext: expected K [3, 3] and T_world_cam [4, 4], got {list(self.K.shape)} and {list(self.T_world_cam.shape)}")
         self.R_world_cam = self.T_world_cam[:3, :3]
         self.R_cam_world = self.R_world_cam.transpose(0, 1)
         self.t_cam_world = -self.R_cam_world @ self.T_world_cam[:3, 3]
@@ -119,7 +125,7 @@ def neighbour_table(keys: Tensor) -> Tensor:
         table[flat(keys)] = torch.arange(V, device=keys.device)
         return table[flat(keys[:, None, :] + offsets[None])]
     if not keys_in_packing_range(keys + 1) or not keys_in_packing_range(keys - 1):
-        raise ValueError("keys: voxel keys out of the packable range (|k| < 2**20 - 1)")
+        raise InputError("keys: voxel keys out of the packable range (|k| < 2**20 - 1)")
     packed = pack_keys(keys)
     order = torch.argsort(packed)
     sorted_packed = packed[order]
@@ -193,7 +199,7 @@ class DeformableAggregation(nn.Module):
         N, E = x.shape
         H, W = ctx.image_hw
         if len(ctx.feats) != self.n_levels:
-            raise ValueError(f"ctx.feats: expected {self.n_levels} feature levels, got {len(ctx.feats)}")
+            raise InputError(f"ctx.feats: expected {self.n_levels} feature levels, got {len(ctx.feats)}")
         kp = ctx.to_cam(self.keypoints(x, gs))  # [N, P, 3]
         z = kp[..., 2]
         front = z > 1e-3
@@ -244,7 +250,7 @@ class GaussianEncoderBlock(nn.Module):
 
     def forward(self, gs: GaussianSet, ctx: CameraContext) -> GaussianSet:
         if gs.features is None:
-            raise ValueError("gs.features: expected [N, E] embeddings, got None")
+            raise InputError("gs.features: expected [N, E] embeddings, got None")
         if len(gs) == 0:
             return gs
         f = gs.features

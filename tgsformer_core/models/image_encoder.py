@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.models.config import ImageEncoderConfig
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -62,7 +63,10 @@ class EfficientNetBackbone(nn.Module):
 
     def __init__(self, cfg: ImageEncoderConfig) -> None:
         super().__init__()
-        from transformers import EfficientNetConfig, EfficientNetModel  # heavy import, lazily
+        from transformers import (  # heavy import, lazily
+            EfficientNetConfig,
+            EfficientNetModel,
+        )
 
         ecfg = EfficientNetConfig(
             width_coefficient=cfg.width_coefficient,
@@ -83,7 +87,7 @@ class EfficientNetBackbone(nn.Module):
             last_at[stride] = total - 1
         missing = [s for s in FEATURE_STRIDES if s not in last_at]
         if missing:
-            raise ValueError(f"EfficientNetConfig.strides: no stage at strides {missing}")
+            raise InputError(f"EfficientNetConfig.strides: no stage at strides {missing}")
         ends = [last_at[s] for s in FEATURE_STRIDES]
         self.level_block = tuple(ends)
         self.out_channels = tuple(self.blocks[i].projection.project_conv.out_channels for i in ends)
@@ -95,7 +99,7 @@ class EfficientNetBackbone(nn.Module):
         from safetensors.torch import load_file
 
         if not Path(path).is_file():
-            raise ValueError(f"ImageEncoderConfig.pretrained_path: expected an existing file, got {path!r}")
+            raise InputError(f"ImageEncoderConfig.pretrained_path: expected an existing file, got {path!r}")
         sd = load_file(path)
         mapped = {}
         for k, v in sd.items():
@@ -107,10 +111,10 @@ class EfficientNetBackbone(nn.Module):
         own = self.state_dict()
         missing = [k for k in own if k not in mapped]
         if missing:
-            raise ValueError(f"ImageEncoderConfig.pretrained_path: {path} lacks {len(missing)} backbone tensors, first {missing[0]!r}")
+            raise InputError(f"ImageEncoderConfig.pretrained_path: {path} lacks {len(missing)} backbone tensors, first {missing[0]!r}")
         for k in own:
             if own[k].shape != mapped[k].shape:
-                raise ValueError(f"ImageEncoderConfig.pretrained_path: tensor {k!r} has shape {list(mapped[k].shape)}, model expects {list(own[k].shape)}")
+                raise InputError(f"ImageEncoderConfig.pretrained_path: tensor {k!r} has shape {list(mapped[k].shape)}, model expects {list(own[k].shape)}")
         self.load_state_dict({k: mapped[k] for k in own}, strict=True)
 
     def forward(self, x: Tensor) -> list[Tensor]:  # x: [B, 3, H, W] normalised
@@ -156,6 +160,6 @@ class ImageEncoder(nn.Module):
 
     def forward(self, image: Tensor) -> list[Tensor]:  # image: [B, 3, H, W] RGB in [0, 1]
         if image.dim() != 4 or image.shape[1] != 3:
-            raise ValueError(f"image: expected [B, 3, H, W], got {list(image.shape)}")
+            raise InputError(f"image: expected [B, 3, H, W], got {list(image.shape)}")
         x = (image - self.mean) / self.std if self.cfg.normalize_imagenet else image
         return self.neck(self.backbone(x))

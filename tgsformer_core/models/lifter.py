@@ -27,8 +27,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
-from tgsformer_core.models.config import LifterConfig
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, rotmat_to_quat
+from tgsformer_core.models.config import LifterConfig
 
 
 def sample_depth_grid(
@@ -46,7 +47,7 @@ def sample_depth_grid(
     B, _, H, W = depth_m.shape
     gh, gw = grid_hw
     if H % gh or W % gw:
-        raise ValueError(f"depth_m: expected H, W divisible by grid_hw={grid_hw}, got {H}x{W}")
+        raise InputError(f"depth_m: expected H, W divisible by grid_hw={grid_hw}, got {H}x{W}")
     ch, cw = H // gh, W // gw
     d = depth_m.reshape(B, gh, ch, gw, cw).permute(0, 1, 3, 2, 4).reshape(B, gh * gw, ch * cw)
     ok = torch.isfinite(d) & (d >= min_depth_m) & (d <= max_depth_m)
@@ -96,9 +97,9 @@ class GaussianLifter(nn.Module):
     ) -> list[GaussianSet]:
         B, _, H, W = depth_m.shape
         if F_d.dim() != 4 or F_d.shape[0] != B:
-            raise ValueError(f"F_d: expected [{B}, D, h, w], got {list(F_d.shape)}")
+            raise InputError(f"F_d: expected [{B}, D, h, w], got {list(F_d.shape)}")
         if K.shape != (B, 3, 3) or T_world_cam.shape != (B, 4, 4):
-            raise ValueError(f"K / T_world_cam: expected [{B}, 3, 3] / [{B}, 4, 4], got {list(K.shape)} / {list(T_world_cam.shape)}")
+            raise InputError(f"K / T_world_cam: expected [{B}, 3, 3] / [{B}, 4, 4], got {list(K.shape)} / {list(T_world_cam.shape)}")
         c = self.cfg
         depth, uv, valid = sample_depth_grid(depth_m, c.grid_hw, c.min_depth_m, c.max_depth_m)
         means = backproject(uv, depth, K.to(depth.dtype), T_world_cam.to(depth.dtype))  # [B, P, 3]

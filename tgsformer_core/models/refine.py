@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_multiply
 
 N_REFINE_OUTPUTS = 3 + 3 + 4 + 1 + N_OCCUPIED_CLASSES
@@ -52,7 +53,7 @@ def apply_refinement(
 ) -> GaussianSet:
     """Apply the bounded updates documented in the module docstring; returns a new set."""
     if delta.shape != (len(gs), N_REFINE_OUTPUTS):
-        raise ValueError(f"delta: expected [{len(gs)}, {N_REFINE_OUTPUTS}], got {list(delta.shape)}")
+        raise InputError(f"delta: expected [{len(gs)}, {N_REFINE_OUTPUTS}], got {list(delta.shape)}")
     d_xyz, d_s, d_q, d_a, d_c = delta.split([3, 3, 4, 1, N_OCCUPIED_CLASSES], dim=-1)
     means = gs.means + (max_mean_delta_m * torch.tanh(d_xyz)) @ R_world_cam.transpose(0, 1)
     scales = logit_to_scale(scale_to_logit(gs.scales, scale_min_m, scale_max_m) + d_s, scale_min_m, scale_max_m)

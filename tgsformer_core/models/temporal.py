@@ -22,9 +22,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.confidence import primitive_confidence
-from tgsformer_core.models.config import EncoderBlockConfig, LifterConfig, TemporalConfig
 from tgsformer_core.geometry.gaussians import GaussianSet
+from tgsformer_core.models.config import (
+    EncoderBlockConfig,
+    LifterConfig,
+    TemporalConfig,
+)
 from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
 
 MODULATIONS = ("none", "q", "a", "v", "v+a")
@@ -36,9 +41,9 @@ class ConfidenceAwareCrossAttention(nn.Module):
     def __init__(self, embed_dim: int, n_heads: int, modulation: str = "v+a", max_attention_pairs: int = 2**24) -> None:
         super().__init__()
         if modulation not in MODULATIONS:
-            raise ValueError(f"modulation: expected one of {list(MODULATIONS)}, got {modulation!r}")
+            raise InputError(f"modulation: expected one of {list(MODULATIONS)}, got {modulation!r}")
         if embed_dim % n_heads:
-            raise ValueError(f"n_heads: expected a divisor of embed_dim={embed_dim}, got {n_heads}")
+            raise InputError(f"n_heads: expected a divisor of embed_dim={embed_dim}, got {n_heads}")
         self.embed_dim, self.n_heads, self.modulation = embed_dim, n_heads, modulation
         self.max_attention_pairs = max_attention_pairs
         self.q = nn.Linear(embed_dim, embed_dim)
@@ -59,7 +64,7 @@ class ConfidenceAwareCrossAttention(nn.Module):
         Nq, E = query.shape
         Ns = source.shape[0]
         if source.shape[1:] != (E,) or c_query.shape != (Nq,) or c_source.shape != (Ns,):
-            raise ValueError(
+            raise InputError(
                 f"CCA: expected source [Ns, {E}], c_query [{Nq}], c_source [Ns]; got {list(source.shape)}, {list(c_query.shape)}, {list(c_source.shape)}"
             )
         h, d = self.n_heads, E // self.n_heads
@@ -115,7 +120,7 @@ class DualTemporalEncoder(nn.Module):
     def __init__(self, embed_dim: int, cfg: TemporalConfig, block: EncoderBlockConfig, lifter: LifterConfig, n_levels: int = 4) -> None:
         super().__init__()
         if cfg.mode == "none":
-            raise ValueError("TemporalConfig.mode: 'none' builds no DTE")
+            raise InputError("TemporalConfig.mode: 'none' builds no DTE")
         self.cfg = cfg
         self.encoder = TemporalEncoder(embed_dim, cfg, block, lifter, n_levels)
 

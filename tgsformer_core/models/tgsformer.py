@@ -20,13 +20,14 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.cavf import voxel_fusion
 from tgsformer_core.geometry.confidence import primitive_confidence
-from tgsformer_core.models.config import TGSFormerConfig
-from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
 from tgsformer_core.geometry.splat import splat_to_grid
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.models.config import TGSFormerConfig
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
 from tgsformer_core.models.image_encoder import ImageEncoder
@@ -104,7 +105,7 @@ def _grid_list(grids: list[VoxelGrid] | VoxelGrid | None, B: int) -> list[VoxelG
         return [grids] * B
     grids = list(grids)
     if len(grids) != B or not all(isinstance(g, VoxelGrid) for g in grids):
-        raise ValueError(f"grids: expected a VoxelGrid or a list of {B} VoxelGrids, got {len(grids)} items")
+        raise InputError(f"grids: expected a VoxelGrid or a list of {B} VoxelGrids, got {len(grids)} items")
     return grids
 
 
@@ -121,7 +122,7 @@ class TGSFormer(nn.Module):
     def __init__(self, cfg: TGSFormerConfig, load_pretrained: bool = True) -> None:
         super().__init__()
         if not isinstance(cfg, TGSFormerConfig):
-            raise ValueError(f"cfg: expected a TGSFormerConfig, got {type(cfg).__name__}")
+            raise TypeError(f"cfg: expected a TGSFormerConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         E = cfg.embed_dim
         enc_cfg = cfg.image_encoder
@@ -144,9 +145,9 @@ class TGSFormer(nn.Module):
 
     def _check_frame(self, frame: Frame) -> None:
         if not isinstance(frame, Frame):
-            raise ValueError(f"frame: expected a Frame, got {type(frame).__name__}")
+            raise TypeError(f"frame: expected a Frame, got {type(frame).__name__}")
         if frame.image_hw != tuple(self.cfg.image_hw):
-            raise ValueError(f"frame.image: expected H x W = {tuple(self.cfg.image_hw)} (cfg.image_hw), got {frame.image_hw}")
+            raise InputError(f"frame.image: expected H x W = {tuple(self.cfg.image_hw)} (cfg.image_hw), got {frame.image_hw}")
 
     def _local(self, frame: Frame, timer: _Timer) -> tuple[list[list[Tensor]], list[GaussianSet], Tensor]:
         """Image features, lifted Gaussians (per item) and the depth prior."""
@@ -242,10 +243,10 @@ class TGSFormer(nn.Module):
         """
         self._check_frame(frame)
         if frame.batch_size != 1:
-            raise ValueError(f"frame: expected a batch of 1 for step(), got {frame.batch_size}")
+            raise InputError(f"frame: expected a batch of 1 for step(), got {frame.batch_size}")
         variant = self.cfg.variant
         if variant in ("tgsformer_c", "no_cavf") and getattr(memory, "fuse", True):
-            raise ValueError(f"memory: variant {variant!r} keeps every primitive; expected an accumulating GaussianMemory(fuse=False) (model.new_memory()), got one that fuses")
+            raise InputError(f"memory: variant {variant!r} keeps every primitive; expected an accumulating GaussianMemory(fuse=False) (model.new_memory()), got one that fuses")
         timer = _Timer()
         feats, lifted, _ = self._local(frame, timer)
         ctx = self._context(frame, feats, 0)
@@ -290,9 +291,9 @@ class TGSFormer(nn.Module):
         """Stage 1: everything trainable but the frozen depth prior. Stage 2: only the DTE
         (``requires_grad`` off and eval mode, i.e. frozen BatchNorm / dropout, for the rest)."""
         if stage not in (1, 2):
-            raise ValueError(f"stage: expected 1 or 2, got {stage!r}")
+            raise InputError(f"stage: expected 1 or 2, got {stage!r}")
         if stage == 2 and self.dte is None:
-            raise ValueError(f"stage: 2 trains only the DTE, but this model has none (variant={self.cfg.variant!r}, temporal.mode={self.cfg.temporal.mode!r})")
+            raise InputError(f"stage: 2 trains only the DTE, but this model has none (variant={self.cfg.variant!r}, temporal.mode={self.cfg.temporal.mode!r})")
         self._stage = stage
         for name, p in self.named_parameters():
             p.requires_grad_(name.startswith("dte.") if stage == 2 else True)

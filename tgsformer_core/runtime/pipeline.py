@@ -18,8 +18,9 @@ import torch
 from torch import Tensor
 
 from tgsformer_core.classes import IGNORE_INDEX
-from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
 
 LOCAL_DIMS = (60, 60, 36)
 """Occ-ScanNet's local box: 4.8 x 4.8 x 2.88 m at 0.08 m."""
@@ -138,7 +139,7 @@ class MappingPipeline:
 
         H, W = self.image_hw
         if rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise ValueError(f"rgb: expected [H, W, 3] uint8, got shape {rgb.shape}")
+            raise InputError(f"rgb: expected [H, W, 3] uint8, got shape {rgb.shape}")
         # the same resizing as the dataset loaders, so the node sees what the model was trained on
         img = resize_rgb(rgb, (H, W))[None]
         Ks = scale_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64)), rgb.shape[:2], (H, W))
@@ -147,7 +148,7 @@ class MappingPipeline:
             d = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
             depth = resize_depth_nearest(d, (H, W))[None]
         elif self.needs_depth:
-            raise ValueError("depth_m: the model's depth prior is 'sensor' and needs a depth image")
+            raise InputError("depth_m: the model's depth prior is 'sensor' and needs a depth image")
         return Frame(
             image=img.to(self.device),
             K=Ks.float()[None].to(self.device),
@@ -201,7 +202,7 @@ class MappingPipeline:
         lo = np.floor(lo / voxel_size_m) * voxel_size_m
         dims = np.maximum(1, np.ceil((hi - lo) / voxel_size_m).astype(int))
         if int(np.prod(dims)) > max_voxels:
-            raise ValueError(f"global map: {int(np.prod(dims))} voxels exceed max_voxels={max_voxels}; raise it or use a larger voxel")
+            raise InputError(f"global map: {int(np.prod(dims))} voxels exceed max_voxels={max_voxels}; raise it or use a larger voxel")
         grid = VoxelGrid(lo.tolist(), voxel_size_m, tuple(int(d) for d in dims))
         probs = splat_to_grid(gs, grid)
         c, lab, conf = occupied_from_probs(probs, grid, self.min_confidence)
@@ -215,7 +216,7 @@ class MappingPipeline:
 
         loaded = GaussianMemory.load(path, device=self.device)
         if loaded.feature_dim != self.memory.feature_dim:
-            raise ValueError(f"map {path}: feature_dim {loaded.feature_dim}, model expects {self.memory.feature_dim}")
+            raise InputError(f"map {path}: feature_dim {loaded.feature_dim}, model expects {self.memory.feature_dim}")
         self.memory = loaded
 
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from tgsformer_core.classes import EMPTY, IGNORE_INDEX
+from tgsformer_core.errors import InputError
 
 LOSS_TERMS: tuple[str, ...] = ("focal", "lovasz", "geo_scal", "sem_scal")
 """Keys of the weighted terms returned by :func:`ssc_loss` (plus ``"total"``)."""
@@ -67,25 +68,25 @@ class LossConfig:
         for name in ("focal_weight", "lovasz_weight", "geo_scal_weight", "sem_scal_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: expected a finite value >= 0, got {v}")
+                raise InputError(f"{name}: expected a finite value >= 0, got {v}")
         if not (math.isfinite(self.focal_gamma) and self.focal_gamma >= 0):
-            raise ValueError(f"focal_gamma: expected a finite value >= 0, got {self.focal_gamma}")
+            raise InputError(f"focal_gamma: expected a finite value >= 0, got {self.focal_gamma}")
         if not (math.isfinite(self.focal_alpha) and self.focal_alpha > 0):
-            raise ValueError(f"focal_alpha: expected a finite value > 0, got {self.focal_alpha}")
+            raise InputError(f"focal_alpha: expected a finite value > 0, got {self.focal_alpha}")
         if not 0 < self.eps < 0.5:
-            raise ValueError(f"eps: expected 0 < eps < 0.5, got {self.eps}")
+            raise InputError(f"eps: expected 0 < eps < 0.5, got {self.eps}")
         if self.class_weights is not None:
             cw = tuple(float(w) for w in self.class_weights)
             if not all(math.isfinite(w) and w >= 0 for w in cw) or sum(cw) <= 0:
-                raise ValueError(
+                raise InputError(
                     f"class_weights: expected finite values >= 0 with a positive sum, got {cw}"
                 )
             object.__setattr__(self, "class_weights", cw)
         stages = tuple(self.supervised_stages)
         if len(stages) == 0:
-            raise ValueError("supervised_stages: expected at least one stage name, got ()")
+            raise InputError("supervised_stages: expected at least one stage name, got ()")
         if len(set(stages)) != len(stages):
-            raise ValueError(f"supervised_stages: expected unique names, got {stages}")
+            raise InputError(f"supervised_stages: expected unique names, got {stages}")
         object.__setattr__(self, "supervised_stages", stages)
 
 
@@ -97,7 +98,7 @@ def inverse_log_frequency_weights(counts: Sequence[float]) -> tuple[float, ...]:
     """
     cs = [float(c) for c in counts]
     if len(cs) == 0 or not all(math.isfinite(c) and c > 1 for c in cs):
-        raise ValueError(f"counts: expected a non-empty sequence of finite counts > 1, got {cs}")
+        raise InputError(f"counts: expected a non-empty sequence of finite counts > 1, got {cs}")
     return tuple(1.0 / math.log(c) for c in cs)
 
 
@@ -106,18 +107,18 @@ def inverse_log_frequency_weights(counts: Sequence[float]) -> tuple[float, ...]:
 
 def _check_flat(probs: Tensor, target: Tensor, valid: Tensor) -> None:
     if probs.dim() != 2:
-        raise ValueError(f"probs: expected [V, C], got {list(probs.shape)}")
+        raise InputError(f"probs: expected [V, C], got {list(probs.shape)}")
     if not probs.is_floating_point():
-        raise ValueError(f"probs: expected a floating dtype, got {probs.dtype}")
+        raise InputError(f"probs: expected a floating dtype, got {probs.dtype}")
     V = probs.shape[0]
     if target.shape != (V,):
-        raise ValueError(f"target: expected [{V}], got {list(target.shape)}")
+        raise InputError(f"target: expected [{V}], got {list(target.shape)}")
     if target.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8):
-        raise ValueError(f"target: expected an integer dtype, got {target.dtype}")
+        raise InputError(f"target: expected an integer dtype, got {target.dtype}")
     if valid.shape != (V,):
-        raise ValueError(f"valid: expected [{V}], got {list(valid.shape)}")
+        raise InputError(f"valid: expected [{V}], got {list(valid.shape)}")
     if valid.dtype != torch.bool:
-        raise ValueError(f"valid: expected dtype torch.bool, got {valid.dtype}")
+        raise InputError(f"valid: expected dtype torch.bool, got {valid.dtype}")
 
 
 def _select(probs: Tensor, target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -127,7 +128,7 @@ def _select(probs: Tensor, target: Tensor, valid: Tensor) -> tuple[Tensor, Tenso
     t = target[keep].long()
     if t.numel() > 0 and bool(((t < 0) | (t >= C)).any()):
         bad = t[(t < 0) | (t >= C)].unique()[:8].tolist()
-        raise ValueError(f"target: expected labels in 0..{C - 1} or {IGNORE_INDEX}, got {bad}")
+        raise InputError(f"target: expected labels in 0..{C - 1} or {IGNORE_INDEX}, got {bad}")
     return probs[keep].float(), t
 
 
@@ -167,7 +168,7 @@ def focal_loss(
     else:
         cw = torch.as_tensor(class_weights, dtype=torch.float32, device=p.device)
         if cw.shape != (C,):
-            raise ValueError(f"class_weights: expected [{C}], got {list(cw.shape)}")
+            raise InputError(f"class_weights: expected [{C}], got {list(cw.shape)}")
         w = cw[t]
     den = w.sum()
     if float(den) <= 0:
@@ -293,14 +294,14 @@ def ssc_loss(
         already multiplied by its weight.
     """
     if probs.dim() < 2:
-        raise ValueError(f"probs: expected [..., C], got {list(probs.shape)}")
+        raise InputError(f"probs: expected [..., C], got {list(probs.shape)}")
     lead = probs.shape[:-1]
     if target.shape != lead:
-        raise ValueError(f"target: expected {list(lead)}, got {list(target.shape)}")
+        raise InputError(f"target: expected {list(lead)}, got {list(target.shape)}")
     if valid is None:
         valid = torch.ones(lead, dtype=torch.bool, device=probs.device)
     if valid.shape != lead:
-        raise ValueError(f"valid: expected {list(lead)}, got {list(valid.shape)}")
+        raise InputError(f"valid: expected {list(lead)}, got {list(valid.shape)}")
     C = probs.shape[-1]
     p = probs.reshape(-1, C)
     t = target.reshape(-1)
@@ -330,7 +331,7 @@ def ssc_loss(
 def multi_stage_weights(n: int) -> list[float]:
     """Stage weights ``w_j = 2^j / (2^n - 1)``, ``j = 0..n-1`` (earliest first; sum to 1)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n: expected an int >= 1, got {n!r}")
+        raise InputError(f"n: expected an int >= 1, got {n!r}")
     den = float(2**n - 1)
     return [2.0**j / den for j in range(n)]
 
@@ -352,7 +353,7 @@ def multi_stage_loss(
     """
     missing = [s for s in cfg.supervised_stages if s not in stage_probs]
     if missing:
-        raise ValueError(
+        raise InputError(
             f"stage_probs: expected supervised stages {list(cfg.supervised_stages)}, "
             f"missing {missing} (got {list(stage_probs)})"
         )

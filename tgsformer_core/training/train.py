@@ -34,7 +34,12 @@ import torch
 import yaml
 from torch import Tensor
 
-from tgsformer_core.training.distributed import DistInfo, init_distributed, shutdown_distributed
+from tgsformer_core.errors import InputError
+from tgsformer_core.training.distributed import (
+    DistInfo,
+    init_distributed,
+    shutdown_distributed,
+)
 from tgsformer_core.training.losses import LossConfig, multi_stage_loss
 from tgsformer_core.training.run_log import CsvLog, plot_curves
 from tgsformer_core.training.train_state import load_training_state, save_training_state
@@ -185,7 +190,7 @@ def batch_stream(n: int, batch_size: int, seed: int, info: DistInfo, start_step:
     probe = epoch_batches(n, batch_size, 0, seed, info)
     per_epoch = len(probe)
     if per_epoch == 0:
-        raise ValueError(f"train: {n} frames cannot fill one batch of {batch_size} per process x {info.world_size}")
+        raise InputError(f"train: {n} frames cannot fill one batch of {batch_size} per process x {info.world_size}")
     epoch, offset = divmod(start_step, per_epoch)
     while True:
         batches = epoch_batches(n, batch_size, epoch, seed, info)
@@ -206,7 +211,7 @@ def window_stream(dataset, window: int, seed: int, info: DistInfo, start_frame: 
 
     per_epoch = len(windows(0))
     if per_epoch == 0:
-        raise ValueError(f"train: not enough temporal windows for {info.world_size} processes")
+        raise InputError(f"train: not enough temporal windows for {info.world_size} processes")
     epoch, w_off = divmod(start_frame // window, per_epoch)
     skip = start_frame % window
     while True:
@@ -291,8 +296,8 @@ def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
 
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) one stage. Returns a summary (final losses, seconds, paths)."""
-    from tgsformer_core.models.checkpoint import save_checkpoint
     from tgsformer_core.data.occscannet import OccScanNetDataset
+    from tgsformer_core.models.checkpoint import save_checkpoint
 
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)

@@ -15,6 +15,8 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from tgsformer_core.errors import CheckpointError
+
 STATE_FORMAT = 1
 
 
@@ -73,13 +75,13 @@ def load_training_state(
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata() or {}
     if "tgsformer_train_state" not in meta:
-        raise ValueError(f"training state: {path} is not a tgsformer training state (no header)")
+        raise CheckpointError(f"training state: {path} is not a tgsformer training state (no header)")
     header = json.loads(meta["tgsformer_train_state"])
     tensors = load_file(str(path), device=str(map_location))
     model_sd = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
     missing, unexpected = model.load_state_dict(model_sd, strict=False)
     if missing or unexpected:
-        raise ValueError(f"training state {path}: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        raise CheckpointError(f"training state {path}: missing {missing[:5]}, unexpected {unexpected[:5]}")
     if optimizer is not None:
         state: dict[int, dict[str, Any]] = {}
         for k, v in tensors.items():

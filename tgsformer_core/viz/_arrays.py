@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from tgsformer_core.classes import EMPTY, IGNORE_INDEX, N_CLASSES
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.grid import VoxelGrid
 
 
@@ -18,7 +19,7 @@ def _np(name: str, x: Any) -> np.ndarray:
     try:
         return np.asarray(x)
     except Exception as e:  # pragma: no cover - exotic inputs
-        raise ValueError(f"{name}: expected an array, got {type(x).__name__}") from e
+        raise TypeError(f"{name}: expected an array, got {type(x).__name__}") from e
 
 
 def _shape_str(shape: tuple) -> str:
@@ -27,17 +28,17 @@ def _shape_str(shape: tuple) -> str:
 
 def _check_shape(name: str, a: np.ndarray, shape: tuple) -> None:
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        raise ValueError(f"{name}: expected shape {_shape_str(shape)}, got {list(a.shape)}")
+        raise InputError(f"{name}: expected shape {_shape_str(shape)}, got {list(a.shape)}")
 
 
 def _float_array(name: str, x: Any, shape: tuple, finite: bool = True) -> np.ndarray:
     a = _np(name, x)
     _check_shape(name, a, shape)
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise ValueError(f"{name}: expected a real dtype, got {a.dtype}")
+        raise InputError(f"{name}: expected a real dtype, got {a.dtype}")
     a = np.ascontiguousarray(a, dtype=np.float32)
     if finite and a.size and not np.isfinite(a).all():
-        raise ValueError(f"{name}: expected finite values, got NaN/inf")
+        raise InputError(f"{name}: expected finite values, got NaN/inf")
     return a
 
 
@@ -46,11 +47,11 @@ def _label_array(name: str, x: Any, n: int, allowed_max: int = N_CLASSES - 1) ->
     a = _np(name, x)
     _check_shape(name, a, (n,))
     if not (np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_):
-        raise ValueError(f"{name}: expected an integer dtype, got {a.dtype}")
+        raise InputError(f"{name}: expected an integer dtype, got {a.dtype}")
     if a.size:
         lo, hi = int(a.min()), int(a.max())
         if lo < 0 or hi > allowed_max:
-            raise ValueError(f"{name}: expected labels in 0..{allowed_max}, got min {lo} max {hi}")
+            raise InputError(f"{name}: expected labels in 0..{allowed_max}, got min {lo} max {hi}")
     return np.ascontiguousarray(a, dtype=np.uint16)
 
 
@@ -63,7 +64,7 @@ def subsample_indices(n: int, cap: int, seed: int = 0) -> np.ndarray | None:
     """Sorted indices of a deterministic random subset of ``cap`` of ``n`` items, or ``None`` when
     ``n <= cap`` (keep everything). The same ``(n, cap, seed)`` always gives the same subset."""
     if cap < 0:
-        raise ValueError(f"cap: expected >= 0, got {cap}")
+        raise InputError(f"cap: expected >= 0, got {cap}")
     if n <= cap:
         return None
     rng = np.random.default_rng(seed)
@@ -85,41 +86,41 @@ def occupied_voxels(probs_or_labels: Any, grid: VoxelGrid) -> tuple[np.ndarray, 
         (255) voxels are dropped.
     """
     if not isinstance(grid, VoxelGrid):
-        raise ValueError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
+        raise TypeError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
     x = probs_or_labels
     dims = tuple(grid.dims)
     if hasattr(x, "detach") and x.dim() == 4:  # torch probabilities: argmax on their device
         if tuple(x.shape) != (*dims, N_CLASSES):
-            raise ValueError(
+            raise InputError(
                 f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(x.shape)}"
             )
         if not x.is_floating_point():
-            raise ValueError(f"probs_or_labels: expected floating probabilities, got {x.dtype}")
+            raise InputError(f"probs_or_labels: expected floating probabilities, got {x.dtype}")
         labels = x.argmax(dim=-1).cpu().numpy()
     else:
         a = _np("probs_or_labels", x)
         if a.ndim == 4:
             if a.shape != (*dims, N_CLASSES):
-                raise ValueError(
+                raise InputError(
                     f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(a.shape)}"
                 )
             if not np.issubdtype(a.dtype, np.floating):
-                raise ValueError(f"probs_or_labels: expected floating probabilities, got {a.dtype}")
+                raise InputError(f"probs_or_labels: expected floating probabilities, got {a.dtype}")
             labels = a.argmax(axis=-1)
         elif a.ndim == 3:
             if a.shape != dims:
-                raise ValueError(f"probs_or_labels: expected [X, Y, Z] = {list(dims)}, got {list(a.shape)}")
+                raise InputError(f"probs_or_labels: expected [X, Y, Z] = {list(dims)}, got {list(a.shape)}")
             if not np.issubdtype(a.dtype, np.integer):
-                raise ValueError(f"probs_or_labels: expected integer labels, got {a.dtype}")
+                raise InputError(f"probs_or_labels: expected integer labels, got {a.dtype}")
             labels = a
             bad = (labels < 0) | ((labels >= N_CLASSES) & (labels != IGNORE_INDEX))
             if bad.any():
                 v = int(labels[bad].flat[0])
-                raise ValueError(
+                raise InputError(
                     f"probs_or_labels: expected labels in 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {v}"
                 )
         else:
-            raise ValueError(
+            raise InputError(
                 f"probs_or_labels: expected [X, Y, Z] labels or [X, Y, Z, {N_CLASSES}] probabilities, "
                 f"got shape {list(a.shape)}"
             )

@@ -25,25 +25,28 @@ Dimension letters: N Gaussians, M voxels, C classes (12, index 0 = empty), H, W 
 from __future__ import annotations
 
 import logging
-import time
 from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tgsformer_core.classes import CLASS_NAMES, EMPTY, IGNORE_INDEX, N_CLASSES, PALETTE
-from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.classes import CLASS_NAMES, PALETTE
+from tgsformer_core.errors import InputError
 from tgsformer_core.viz._arrays import (
     _check_shape,
     _float_array,
     _label_array,
     _np,
     _xyzw_from_wxyz,
-    occupied_voxels,
     subsample_indices,
 )
-from tgsformer_core.viz.server import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, _ViewerServer, loopback_host
+from tgsformer_core.viz.server import (
+    DEFAULT_GRPC_PORT,
+    DEFAULT_WEB_PORT,
+    _ViewerServer,
+    loopback_host,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -126,24 +129,24 @@ class RerunVisualizer:
         import rerun as rr
 
         if sink not in SINKS:
-            raise ValueError(f"sink: expected one of {SINKS}, got {sink!r}")
+            raise InputError(f"sink: expected one of {SINKS}, got {sink!r}")
         if not (voxel_size_m > 0):
-            raise ValueError(f"voxel_size_m: expected > 0, got {voxel_size_m!r}")
+            raise InputError(f"voxel_size_m: expected > 0, got {voxel_size_m!r}")
         if int(max_map_boxes) < 1:
-            raise ValueError(f"max_map_boxes: expected >= 1, got {max_map_boxes!r}")
+            raise InputError(f"max_map_boxes: expected >= 1, got {max_map_boxes!r}")
         if int(max_gaussians) < 1:
-            raise ValueError(f"max_gaussians: expected >= 1, got {max_gaussians!r}")
+            raise InputError(f"max_gaussians: expected >= 1, got {max_gaussians!r}")
         if jpeg_quality is not None and not 1 <= int(jpeg_quality) <= 100:
-            raise ValueError(f"jpeg_quality: expected 1..100 or None, got {jpeg_quality!r}")
+            raise InputError(f"jpeg_quality: expected 1..100 or None, got {jpeg_quality!r}")
         if depth_encoding not in DEPTH_ENCODINGS:
-            raise ValueError(f"depth_encoding: expected one of {DEPTH_ENCODINGS}, got {depth_encoding!r}")
+            raise InputError(f"depth_encoding: expected one of {DEPTH_ENCODINGS}, got {depth_encoding!r}")
         if not (gaussian_sigmas > 0):
-            raise ValueError(f"gaussian_sigmas: expected > 0, got {gaussian_sigmas!r}")
+            raise InputError(f"gaussian_sigmas: expected > 0, got {gaussian_sigmas!r}")
         for name, p in (("port", port), ("web_port", web_port)):
             if p is not None and not 1 <= int(p) <= 65535:
-                raise ValueError(f"{name}: expected 1..65535 or None, got {p!r}")
+                raise InputError(f"{name}: expected 1..65535 or None, got {p!r}")
         if sink == "save" and path is None:
-            raise ValueError("path: expected an .rrd path for sink='save', got None")
+            raise InputError("path: expected an .rrd path for sink='save', got None")
         if sink == "serve":
             host = loopback_host(host)
 
@@ -232,9 +235,9 @@ class RerunVisualizer:
 
         ``stamp_ns`` is the frame's ``header.stamp`` in nanoseconds (kept exact)."""
         if int(frame_index) < 0:
-            raise ValueError(f"frame_index: expected >= 0, got {frame_index!r}")
+            raise InputError(f"frame_index: expected >= 0, got {frame_index!r}")
         if int(stamp_ns) < 0:
-            raise ValueError(f"stamp_ns: expected >= 0 ns, got {stamp_ns!r}")
+            raise InputError(f"stamp_ns: expected >= 0 ns, got {stamp_ns!r}")
         self._frame_index, self._stamp_ns = int(frame_index), int(stamp_ns)
         self._apply_time()
 
@@ -265,20 +268,20 @@ class RerunVisualizer:
         K_ = _float_array("K", K, (3, 3))
         T = _float_array("T_world_cam", T_world_cam, (4, 4))
         if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-5):
-            raise ValueError(f"T_world_cam: expected last row [0, 0, 0, 1], got {T[3].tolist()}")
+            raise InputError(f"T_world_cam: expected last row [0, 0, 0, 1], got {T[3].tolist()}")
         rgb_a = depth_a = None
         if rgb is not None:
             rgb_a = _np("rgb", rgb)
             _check_shape("rgb", rgb_a, (None, None, 3))
             if rgb_a.dtype != np.uint8:
-                raise ValueError(f"rgb: expected dtype uint8, got {rgb_a.dtype}")
+                raise InputError(f"rgb: expected dtype uint8, got {rgb_a.dtype}")
         if depth_m is not None:
             depth_a = _np("depth_m", depth_m)
             if depth_a.ndim == 3 and depth_a.shape[-1] == 1:
                 depth_a = depth_a[..., 0]
             _check_shape("depth_m", depth_a, (None, None))
             if not np.issubdtype(depth_a.dtype, np.floating):
-                raise ValueError(f"depth_m: expected float metres, got dtype {depth_a.dtype}")
+                raise InputError(f"depth_m: expected float metres, got dtype {depth_a.dtype}")
         hw = None if image_hw is None else (int(image_hw[0]), int(image_hw[1]))
         for name, a in (("rgb", rgb_a), ("depth_m", depth_a)):
             if a is None:
@@ -286,9 +289,9 @@ class RerunVisualizer:
             if hw is None:
                 hw = a.shape[:2]
             elif tuple(a.shape[:2]) != hw:
-                raise ValueError(f"{name}: expected [H, W] = {list(hw)} (image_hw / rgb), got {list(a.shape[:2])}")
+                raise InputError(f"{name}: expected [H, W] = {list(hw)} (image_hw / rgb), got {list(a.shape[:2])}")
         if hw is None:
-            raise ValueError("image_hw: expected (H, W) when neither rgb nor depth_m is given, got None")
+            raise InputError("image_hw: expected (H, W) when neither rgb nor depth_m is given, got None")
 
         self.set_time(frame_index, stamp_ns)
         self.rec.log(
@@ -351,9 +354,9 @@ class RerunVisualizer:
         if opacities is not None:
             op = _float_array("opacities", opacities, (n,))
             if op.size and (op.min() < 0 or op.max() > 1):
-                raise ValueError(f"opacities: expected values in [0, 1], got min {op.min():g} max {op.max():g}")
+                raise InputError(f"opacities: expected values in [0, 1], got min {op.min():g} max {op.max():g}")
         if n and s.min() <= 0:
-            raise ValueError(f"scales: expected > 0 metres, got min {s.min():g}")
+            raise InputError(f"scales: expected > 0 metres, got min {s.min():g}")
         idx = subsample_indices(n, self.max_gaussians)
         if idx is not None:
             m, s, q, lab = m[idx], s[idx], q[idx], lab[idx]
@@ -427,7 +430,7 @@ class RerunVisualizer:
         lab = _label_array("labels", labels, c.shape[0])
         v = self.voxel_size_m if voxel_size_m is None else float(voxel_size_m)
         if not (v > 0):
-            raise ValueError(f"voxel_size_m: expected > 0, got {voxel_size_m!r}")
+            raise InputError(f"voxel_size_m: expected > 0, got {voxel_size_m!r}")
         return c, lab, 0.5 * v
 
     # ---------------------------------------------------------------- metrics / text
@@ -439,7 +442,7 @@ class RerunVisualizer:
             try:
                 f = float(value)
             except (TypeError, ValueError) as e:
-                raise ValueError(f"{name}: expected a number, got {value!r}") from e
+                raise InputError(f"{name}: expected a number, got {value!r}") from e
             self.rec.log(f"{METRICS}/{name}", rr.Scalars(f))
 
     def log_text(self, text: str, level: str = "INFO") -> None:
@@ -448,7 +451,7 @@ class RerunVisualizer:
         if lvl == "WARNING":
             lvl = "WARN"
         if lvl not in TEXT_LEVELS:
-            raise ValueError(f"level: expected one of {TEXT_LEVELS}, got {level!r}")
+            raise InputError(f"level: expected one of {TEXT_LEVELS}, got {level!r}")
         self._apply_time()
         self.rec.log(TEXT_LOG, self._rr.TextLog(str(text), level=lvl))
 
@@ -461,7 +464,7 @@ class RerunVisualizer:
     def memory_bytes(self) -> bytes:
         """Everything logged so far as ``.rrd`` bytes (``sink='memory'`` only; drains the buffer)."""
         if self._memory is None:
-            raise ValueError(f"sink: expected 'memory' for memory_bytes(), got {self.sink!r}")
+            raise InputError(f"sink: expected 'memory' for memory_bytes(), got {self.sink!r}")
         self.rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
         return self._memory.drain_as_bytes()
 

@@ -11,6 +11,8 @@ import time
 import urllib.parse
 from pathlib import Path
 
+from tgsformer_core.errors import InputError
+
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
 _SERVER_START_TIMEOUT_S = 20.0
@@ -25,9 +27,9 @@ def loopback_host(host: str) -> str:
     try:
         ip = ipaddress.ip_address(h)
     except ValueError as e:
-        raise ValueError(f"host: expected a loopback IP such as 127.0.0.1, got {host!r}") from e
+        raise InputError(f"host: expected a loopback IP such as 127.0.0.1, got {host!r}") from e
     if not ip.is_loopback:
-        raise ValueError(f"host: expected a loopback IP such as 127.0.0.1 (never 0.0.0.0), got {host!r}")
+        raise InputError(f"host: expected a loopback IP such as 127.0.0.1 (never 0.0.0.0), got {host!r}")
     return h
 
 
