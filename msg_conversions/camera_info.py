@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import CameraInfo
 
-from msg_conversions.errors import ConversionError
+from msg_conversions._fields import field_of, float_array, int_field, str_field
+from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header
 
 _distortion_warned: bool = False
@@ -30,7 +31,7 @@ _distortion_warned: bool = False
 
 def validate_K(K: Any, field: str = "K") -> np.ndarray:
     """``K: [3, 3]`` -> float64 copy; finite, ``fx, fy > 0``, last row ``(0, 0, 1)``."""
-    K = np.array(K, dtype=np.float64, copy=True)
+    K = float_array(K, field)
     if K.shape != (3, 3):
         raise ConversionError(field, "shape [3, 3]", list(K.shape))
     if not np.isfinite(K).all():
@@ -42,11 +43,22 @@ def validate_K(K: Any, field: str = "K") -> np.ndarray:
     return K
 
 
+def _is_integral(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if hasattr(v, "__index__"):
+        return True
+    return isinstance(v, (float, np.floating)) and bool(np.isfinite(v)) and float(v).is_integer()
+
+
 def _check_hw(hw: Any, field: str) -> tuple[int, int]:
     try:
-        H, W = (int(v) for v in hw)
-    except (TypeError, ValueError):
-        raise ConversionError(field, "(H, W) integers", repr(hw)) from None
+        H, W = hw
+    except (TypeError, ValueError) as err:
+        raise ConversionTypeError(field, "(H, W) integers", repr(hw)) from err
+    if not all(_is_integral(v) for v in (H, W)):
+        raise ConversionTypeError(field, "(H, W) integers", repr(hw))
+    H, W = int(H), int(W)
     if H <= 0 or W <= 0:
         raise ConversionError(field, "H > 0 and W > 0", (H, W))
     return H, W
@@ -72,14 +84,15 @@ def intrinsics_from_msg(msg: Any) -> tuple[np.ndarray, tuple[int, int]]:
     ``(0, 0, 1)``, or when ``height`` / ``width`` are not positive. Warns once per process when any
     distortion coefficient is non-zero (the coefficients are ignored).
     """
-    k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
+    what = "a sensor_msgs/CameraInfo"
+    k = float_array(field_of(msg, "k", what), "k").reshape(-1)
     if k.size != 9:
         raise ConversionError("k", "9 values (row-major 3x3)", k.size)
     K = validate_K(k.reshape(3, 3), field="k")
-    hw = _check_hw((msg.height, msg.width), field="height/width")
-    d = np.asarray(msg.d, dtype=np.float64).reshape(-1)
+    hw = _check_hw((int_field(msg, "height", what), int_field(msg, "width", what)), field="height/width")
+    d = float_array(field_of(msg, "d", what), "d").reshape(-1)
     if d.size and np.any(d != 0.0):
-        _warn_distortion_once(str(msg.distortion_model), d)
+        _warn_distortion_once(str_field(msg, "distortion_model", what), d)
     return K, hw
 
 

@@ -1,4 +1,13 @@
-"""The one exception class of ``msg_conversions``."""
+"""The exceptions of ``msg_conversions``: one base class, one subclass for wrong types.
+
+``ConversionError`` (a ``ValueError``) is what every conversion raises on purpose: callers catch
+it to drop one bad message and go on. ``ConversionTypeError`` subclasses both it and
+``TypeError``, for inputs of the wrong type (not a message with the expected fields, an array
+where a list of bytes was expected, a ``str`` stamp ...), so ``except TypeError`` and
+``except ConversionError`` both see it. When a conversion fails because a library underneath
+raised (Pillow, numpy, struct), the error is raised ``from`` that exception, so the traceback
+keeps the cause (``err.__cause__``).
+"""
 
 from __future__ import annotations
 
@@ -16,3 +25,7 @@ class ConversionError(ValueError):
         self.expected = expected
         self.actual = actual
         super().__init__(f"{field}: expected {expected}, got {actual}")
+
+
+class ConversionTypeError(ConversionError, TypeError):
+    """An input of the wrong type (``isinstance(err, TypeError)`` and ``ConversionError``)."""

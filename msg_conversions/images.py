@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import Image
 
-from msg_conversions.errors import ConversionError
+from msg_conversions._fields import field_of, flag_field, int_field, str_field, uint8_buffer
+from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header
 
 # encoding -> (channels, numpy base type code, bytes per channel)
@@ -64,32 +65,22 @@ MM_PER_M: float = 1000.0
 
 def bytes_per_pixel(encoding: str) -> int:
     """Bytes per pixel of a supported encoding (ConversionError for any other)."""
+    if not isinstance(encoding, str):
+        raise ConversionTypeError("encoding", "a string", type(encoding).__name__)
     layout = _LAYOUT.get(encoding)
     if layout is None:
         raise ConversionError("encoding", f"one of {list(SUPPORTED_ENCODINGS)}", repr(encoding))
     return layout[0] * layout[2]
 
 
-def _uint8_buffer(data: Any) -> np.ndarray:
-    """``data`` field (bytes, bytearray, array('B'), memoryview, uint8 ndarray, list) -> flat uint8 view."""
-    if isinstance(data, np.ndarray):
-        if data.dtype != np.uint8:
-            raise ConversionError("data", "uint8 array", f"{data.dtype} array")
-        return data.reshape(-1)
-    try:
-        return np.frombuffer(data, dtype=np.uint8)
-    except (TypeError, ValueError):
-        return np.asarray(data, dtype=np.uint8).reshape(-1)
-
-
 def _raw_pixels(msg: Any) -> tuple[np.ndarray, str]:
     """Strided ``[H, W, C]`` view of the message buffer in the wire dtype, and the encoding."""
-    encoding = str(msg.encoding)
+    encoding = str_field(msg, "encoding", "a sensor_msgs/Image")
     layout = _LAYOUT.get(encoding)
     if layout is None:
         raise ConversionError("encoding", f"one of {list(SUPPORTED_ENCODINGS)}", repr(encoding))
     channels, code, channel_bytes = layout
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    height, width, step = (int_field(msg, f, "a sensor_msgs/Image") for f in ("height", "width", "step"))
     if height < 0 or width < 0:
         raise ConversionError("height/width", ">= 0", f"{height}x{width}")
     row_bytes = width * channels * channel_bytes
@@ -97,10 +88,10 @@ def _raw_pixels(msg: Any) -> tuple[np.ndarray, str]:
         raise ConversionError(
             "step", f">= width * bytes_per_pixel = {width} * {channels * channel_bytes} = {row_bytes}", step
         )
-    buf = _uint8_buffer(msg.data)
+    buf = uint8_buffer(field_of(msg, "data", "a sensor_msgs/Image"))
     if buf.size < step * height:
         raise ConversionError("data", f">= step * height = {step} * {height} = {step * height} bytes", f"{buf.size} bytes")
-    byteorder = ">" if (channel_bytes > 1 and bool(msg.is_bigendian)) else "<"
+    byteorder = ">" if (channel_bytes > 1 and flag_field(msg, "is_bigendian", "a sensor_msgs/Image")) else "<"
     dtype = np.dtype(byteorder + code) if channel_bytes > 1 else np.dtype(code)
     shape = (height, width, channels)
     if height == 0 or width == 0:
@@ -137,7 +128,7 @@ def image_from_msg(msg: Any) -> np.ndarray:
 
 def rgb_from_msg(msg: Any) -> np.ndarray:
     """Colour image -> ``[H, W, 3] uint8`` RGB; ``mono8`` is expanded to three equal channels."""
-    encoding = str(msg.encoding)
+    encoding = str_field(msg, "encoding", "a sensor_msgs/Image")
     if encoding not in COLOR_ENCODINGS:
         raise ConversionError("encoding", f"a colour encoding, one of {list(COLOR_ENCODINGS)}", repr(encoding))
     img = image_from_msg(msg)
@@ -152,7 +143,7 @@ def depth_m_from_msg(msg: Any) -> np.ndarray:
     ``16UC1`` is divided by 1000 (0 stays 0). ``32FC1`` is taken as metres; NaN, +-inf and
     negative values (all physically invalid) become 0.
     """
-    encoding = str(msg.encoding)
+    encoding = str_field(msg, "encoding", "a sensor_msgs/Image")
     if encoding not in DEPTH_ENCODINGS:
         raise ConversionError("encoding", f"a depth encoding, one of {list(DEPTH_ENCODINGS)}", repr(encoding))
     img = image_from_msg(msg)
@@ -179,7 +170,7 @@ def _image_msg(pixels: np.ndarray, encoding: str, stamp: StampLike, frame_id: st
 
 def _check_array(name: str, arr: Any, ndim: int, last: int | None = None) -> np.ndarray:
     if not isinstance(arr, np.ndarray):
-        raise ConversionError(name, "a numpy array", type(arr).__name__)
+        raise ConversionTypeError(name, "a numpy array", type(arr).__name__)
     if arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
         want = "[H, W]" if ndim == 2 else f"[H, W, {last}]"
         raise ConversionError(name, f"shape {want}", list(arr.shape))
@@ -195,7 +186,7 @@ def msg_from_rgb(
     """RGB ``uint8`` image -> Image in ``encoding`` (rgb8, bgr8, rgba8 or bgra8; alpha = 255)."""
     rgb = _check_array("rgb", rgb, 3, 3)
     if rgb.dtype != np.uint8:
-        raise ConversionError("rgb", "dtype uint8", rgb.dtype)
+        raise ConversionTypeError("rgb", "dtype uint8", rgb.dtype)
     if encoding not in RGB_WRITE_ENCODINGS:
         raise ConversionError("encoding", f"one of {list(RGB_WRITE_ENCODINGS)}", repr(encoding))
     if encoding.startswith("bgr"):
@@ -214,7 +205,7 @@ def msg_from_depth_mm(
     """Millimetre depth -> ``16UC1`` Image (little-endian)."""
     depth_u16 = _check_array("depth_u16", depth_u16, 2)
     if depth_u16.dtype != np.uint16:
-        raise ConversionError("depth_u16", "dtype uint16", depth_u16.dtype)
+        raise ConversionTypeError("depth_u16", "dtype uint16", depth_u16.dtype)
     return _image_msg(depth_u16.astype("<u2")[:, :, None], "16UC1", stamp, frame_id)
 
 
@@ -226,5 +217,5 @@ def msg_from_depth_m(
     """Metric depth (any float dtype, written as float32) -> ``32FC1`` Image (little-endian)."""
     depth_f32 = _check_array("depth_f32", depth_f32, 2)
     if not np.issubdtype(depth_f32.dtype, np.floating):
-        raise ConversionError("depth_f32", "a floating dtype", depth_f32.dtype)
+        raise ConversionTypeError("depth_f32", "a floating dtype", depth_f32.dtype)
     return _image_msg(depth_f32.astype("<f4")[:, :, None], "32FC1", stamp, frame_id)

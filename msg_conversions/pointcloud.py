@@ -1,18 +1,20 @@
 """``sensor_msgs/PointCloud2`` <-> numpy structured arrays, and our semantic occupancy clouds.
 
-Occupancy cloud layout (little-endian, packed, one row: ``height = 1``, ``is_dense = True``):
+Occupancy cloud layout (little-endian, every field 4-byte aligned, one row: ``height = 1``,
+``is_dense = True``), the layout of PCL's ``PointXYZRGBL`` minus its padding:
 
 ===========  ========  ==========================  ================================
 field        offset    PointField datatype         content
 ===========  ========  ==========================  ================================
 x, y, z      0, 4, 8   FLOAT32                     voxel centre, metres, in frame_id
 rgb          12        FLOAT32 (uint32 bits)       ``0x00RRGGBB`` from the palette
-label        16        UINT16 (or UINT32)          class label
-confidence   18 (20)   FLOAT32                     per-point confidence
+label        16        UINT32                      class label
+confidence   20        FLOAT32                     per-point confidence
 ===========  ========  ==========================  ================================
 
-``point_step`` = 22 (uint16 labels) or 24 (uint32 labels), ``row_step = point_step * width``.
-``rgb`` is declared FLOAT32 but holds the integer bits, which is how RViz, PCL and Foxglove read it.
+``point_step`` = 24, ``row_step = point_step * width``. ``rgb`` is declared FLOAT32 but holds
+the integer bits, which is how RViz, PCL and Foxglove read it. ``occupancy_from_msg`` reads any
+cloud carrying these fields (older bags wrote a UINT16 label at offset 16, ``point_step`` 22).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from msg_conversions.errors import ConversionError
+from msg_conversions._fields import field_of, flag_field, int_field, str_field, uint8_buffer
+from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header
 from tgsformer_core.classes import PALETTE
 
@@ -38,25 +41,19 @@ _DATATYPE_CODES: dict[int, str] = {
     PointField.FLOAT64: "f8",
 }
 
-_LABEL_DTYPES: dict[str, tuple[str, int]] = {"uint16": ("<u2", PointField.UINT16), "uint32": ("<u4", PointField.UINT32)}
-
 OCCUPANCY_FIELDS: tuple[str, ...] = ("x", "y", "z", "rgb", "label", "confidence")
 
+OCCUPANCY_POINT_DTYPE: np.dtype = np.dtype(
+    {
+        "names": list(OCCUPANCY_FIELDS),
+        "formats": ["<f4", "<f4", "<f4", "<u4", "<u4", "<f4"],
+        "offsets": [0, 4, 8, 12, 16, 20],
+        "itemsize": 24,
+    }
+)
+"""Little-endian structured dtype of one occupancy point (see the module table)."""
 
-def occupancy_point_dtype(label_dtype: str = "uint16") -> np.dtype:
-    """Packed little-endian structured dtype of one occupancy point (see the module table)."""
-    if label_dtype not in _LABEL_DTYPES:
-        raise ConversionError("label_dtype", f"one of {list(_LABEL_DTYPES)}", repr(label_dtype))
-    label_code, _ = _LABEL_DTYPES[label_dtype]
-    label_size = np.dtype(label_code).itemsize
-    return np.dtype(
-        {
-            "names": list(OCCUPANCY_FIELDS),
-            "formats": ["<f4", "<f4", "<f4", "<u4", label_code, "<f4"],
-            "offsets": [0, 4, 8, 12, 16, 16 + label_size],
-            "itemsize": 16 + label_size + 4,
-        }
-    )
+_OCCUPANCY_DATATYPES: tuple[int, ...] = (PointField.FLOAT32,) * 4 + (PointField.UINT32, PointField.FLOAT32)
 
 
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:
@@ -114,7 +111,6 @@ def msg_from_occupancy(
     stamp: StampLike,
     frame_id: str,
     palette: np.ndarray = PALETTE,  # [C, 3] uint8 RGB per label
-    label_dtype: str = "uint16",
 ) -> PointCloud2:
     """Semantic occupancy points -> PointCloud2 with fields x, y, z, rgb, label, confidence."""
     pts = validate_points(points_xyz)
@@ -126,17 +122,15 @@ def msg_from_occupancy(
         raise ConversionError("confidences", f"shape [{n}]", list(conf.shape))
     if not np.isfinite(conf).all():
         raise ConversionError("confidences", "finite values", "NaN or Inf")
-    dtype = occupancy_point_dtype(label_dtype)
-    _, label_datatype = _LABEL_DTYPES[label_dtype]
+    dtype = OCCUPANCY_POINT_DTYPE
     cloud = np.zeros(n, dtype=dtype)
     cloud["x"], cloud["y"], cloud["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     cloud["rgb"] = pack_rgb(pal[lab])
     cloud["label"] = lab
     cloud["confidence"] = conf
-    datatypes = [PointField.FLOAT32] * 4 + [label_datatype, PointField.FLOAT32]
     fields = [
         PointField(name=name, offset=int(dtype.fields[name][1]), datatype=dt, count=1)
-        for name, dt in zip(OCCUPANCY_FIELDS, datatypes)
+        for name, dt in zip(OCCUPANCY_FIELDS, _OCCUPANCY_DATATYPES)
     ]
     return PointCloud2(
         header=header(stamp, frame_id),
@@ -153,11 +147,16 @@ def msg_from_occupancy(
 
 def pointcloud2_dtype(msg: Any) -> np.dtype:
     """Structured dtype (explicit offsets, ``itemsize = point_step``, message byte order) of a cloud."""
-    order = ">" if bool(msg.is_bigendian) else "<"
-    point_step = int(msg.point_step)
+    what = "a sensor_msgs/PointCloud2"
+    order = ">" if flag_field(msg, "is_bigendian", what) else "<"
+    point_step = int_field(msg, "point_step", what)
     names, formats, offsets = [], [], []
-    for f in msg.fields:
-        name, offset, datatype, count = str(f.name), int(f.offset), int(f.datatype), int(f.count)
+    fields = field_of(msg, "fields", what)
+    if isinstance(fields, (str, bytes)) or not hasattr(fields, "__iter__"):
+        raise ConversionTypeError("fields", "a sequence of sensor_msgs/PointField", type(fields).__name__)
+    for f in fields:
+        name = str_field(f, "name", "a sensor_msgs/PointField")
+        offset, datatype, count = (int_field(f, a, "a sensor_msgs/PointField") for a in ("offset", "datatype", "count"))
         code = _DATATYPE_CODES.get(datatype)
         if code is None:
             raise ConversionError(f"fields[{name!r}].datatype", f"one of {sorted(_DATATYPE_CODES)}", datatype)
@@ -181,17 +180,17 @@ def structured_from_pointcloud2(msg: Any) -> np.ndarray:
     Honours field offsets, ``point_step``, ``row_step`` (row padding) and ``is_bigendian``;
     organised clouds are flattened row-major. Returns a copy, never a view of ``msg.data``.
     """
-    dtype = pointcloud2_dtype(msg)
-    height, width = int(msg.height), int(msg.width)
-    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    what = "a sensor_msgs/PointCloud2"
+    height, width = int_field(msg, "height", what), int_field(msg, "width", what)
+    point_step, row_step = int_field(msg, "point_step", what), int_field(msg, "row_step", what)
     if point_step <= 0:
         raise ConversionError("point_step", "> 0", point_step)
+    if height < 0 or width < 0:
+        raise ConversionError("height/width", ">= 0", f"{height}x{width}")
     if row_step < width * point_step:
         raise ConversionError("row_step", f">= width * point_step = {width * point_step}", row_step)
-    data = msg.data
-    buf = data.reshape(-1) if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
-    if buf.dtype != np.uint8:
-        raise ConversionError("data", "uint8 bytes", buf.dtype)
+    dtype = pointcloud2_dtype(msg)
+    buf = uint8_buffer(field_of(msg, "data", what))
     if buf.size < row_step * height:
         raise ConversionError("data", f">= row_step * height = {row_step * height} bytes", f"{buf.size} bytes")
     if height == 0 or width == 0:

@@ -32,7 +32,8 @@ from geometry_msgs.msg import (
 )
 from nav_msgs.msg import Odometry
 
-from msg_conversions.errors import ConversionError
+from msg_conversions._fields import field_of, float_array, str_field
+from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header, stamp_from_ns, stamp_ns_from_msg
 
 __all__ = [
@@ -73,8 +74,8 @@ def quat_wxyz_from_ros(q: Any) -> np.ndarray:
     ``[..., 4]`` in ROS order ``(x, y, z, w)``. No normalisation.
     """
     if all(hasattr(q, a) for a in ("x", "y", "z", "w")):
-        return np.array([q.w, q.x, q.y, q.z], dtype=np.float64)
-    arr = np.asarray(q, dtype=np.float64)
+        return float_array([q.w, q.x, q.y, q.z], "q_xyzw")
+    arr = float_array(q, "q_xyzw")
     if arr.ndim == 0 or arr.shape[-1] != 4:
         raise ConversionError("q_xyzw", "shape [..., 4] (x, y, z, w)", list(arr.shape))
     return arr[..., [3, 0, 1, 2]].copy()
@@ -82,7 +83,7 @@ def quat_wxyz_from_ros(q: Any) -> np.ndarray:
 
 def ros_quat_from_wxyz(q_wxyz: Any) -> np.ndarray:
     """``[..., 4]`` ``(w, x, y, z)`` -> ``[..., 4] float64`` in ROS order ``(x, y, z, w)``."""
-    arr = np.asarray(q_wxyz, dtype=np.float64)
+    arr = float_array(q_wxyz, "q_wxyz")
     if arr.ndim == 0 or arr.shape[-1] != 4:
         raise ConversionError("q_wxyz", "shape [..., 4] (w, x, y, z)", list(arr.shape))
     return arr[..., [1, 2, 3, 0]].copy()
@@ -146,7 +147,7 @@ def orthonormalize_rotation(R: np.ndarray) -> np.ndarray:
 
     Raises ConversionError for a non-finite or non-3x3 input.
     """
-    R = np.asarray(R, dtype=np.float64)
+    R = float_array(R, "R")
     if R.shape != (3, 3):
         raise ConversionError("R", "shape [3, 3]", list(R.shape))
     if not np.isfinite(R).all():
@@ -158,7 +159,7 @@ def orthonormalize_rotation(R: np.ndarray) -> np.ndarray:
 
 def _validate_T(T: Any, field: str) -> np.ndarray:
     """``[4, 4]`` finite rigid transform (bottom row 0 0 0 1, rotation within ROTATION_TOL)."""
-    T = np.asarray(T, dtype=np.float64)
+    T = float_array(T, field)
     if T.shape != (4, 4):
         raise ConversionError(field, "shape [4, 4]", list(T.shape))
     if not np.isfinite(T).all():
@@ -187,7 +188,7 @@ def matrix_from_position_quat(xyz: Any, q_xyzw: Any, field: str = "q_xyzw") -> n
     Rejects non-finite inputs and quaternions with ``| |q| - 1 | > QUAT_NORM_TOL``; quaternions
     closer to unit length are normalised silently. ``field`` names the quaternion in errors.
     """
-    t = np.asarray(xyz, dtype=np.float64).reshape(-1)
+    t = float_array(xyz, "xyz").reshape(-1)
     if t.shape != (3,):
         raise ConversionError("xyz", "3 values", t.size)
     if not np.isfinite(t).all():
@@ -220,20 +221,26 @@ def T_world_cam_from_msg(msg: Any) -> tuple[np.ndarray, int, str, str | None]:
     ``child_frame_id`` is ``None`` for PoseStamped / PoseWithCovarianceStamped (they have none).
     """
     kind = _type_name(msg)
+    what = f"a {kind}"
     child: str | None = None
     if kind == "PoseStamped":
-        pos, rot, field = msg.pose.position, msg.pose.orientation, "pose.orientation"
+        pose, field = field_of(msg, "pose", what), "pose.orientation"
     elif kind in ("PoseWithCovarianceStamped", "Odometry"):
-        pos, rot, field = msg.pose.pose.position, msg.pose.pose.orientation, "pose.pose.orientation"
+        pose, field = field_of(field_of(msg, "pose", what), "pose", what), "pose.pose.orientation"
         if kind == "Odometry":
-            child = str(msg.child_frame_id)
+            child = str_field(msg, "child_frame_id", what)
     elif kind == "TransformStamped":
-        pos, rot, field = msg.transform.translation, msg.transform.rotation, "transform.rotation"
-        child = str(msg.child_frame_id)
+        pose, field = field_of(msg, "transform", what), "transform.rotation"
+        child = str_field(msg, "child_frame_id", what)
     else:
-        raise ConversionError("msg", f"one of {list(POSE_KINDS)}", kind)
-    T = matrix_from_position_quat((pos.x, pos.y, pos.z), (rot.x, rot.y, rot.z, rot.w), field=field)
-    return T, stamp_ns_from_msg(msg.header.stamp), str(msg.header.frame_id), child
+        raise ConversionTypeError("msg", f"one of {list(POSE_KINDS)}", kind)
+    names = ("translation", "rotation") if kind == "TransformStamped" else ("position", "orientation")
+    pos, rot = (field_of(pose, name, what) for name in names)
+    xyz = [field_of(pos, a, "a position") for a in "xyz"]
+    q_xyzw = [field_of(rot, a, "a quaternion") for a in "xyzw"]
+    T = matrix_from_position_quat(xyz, q_xyzw, field=field)
+    hdr = field_of(msg, "header", what)
+    return T, stamp_ns_from_msg(field_of(hdr, "stamp", "a std_msgs/Header")), str_field(hdr, "frame_id", "a std_msgs/Header"), child
 
 
 def msg_from_T(
@@ -249,20 +256,24 @@ def msg_from_T(
     (default ``""``) and must be None for the other two. Covariances and twist are zero. The
     rotation block is re-orthonormalised; the quaternion is written with ``w >= 0``.
     """
+    if not isinstance(kind, str):
+        raise ConversionTypeError("kind", f"one of {list(POSE_KINDS)}", type(kind).__name__)
     if kind not in POSE_KINDS:
         raise ConversionError("kind", f"one of {list(POSE_KINDS)}", repr(kind))
     xyz, q_xyzw = position_quat_from_matrix(T)
     hdr = header(stamp, frame_id)
     quat = Quaternion(x=float(q_xyzw[0]), y=float(q_xyzw[1]), z=float(q_xyzw[2]), w=float(q_xyzw[3]))
     if kind == "TransformStamped":
-        if not isinstance(child_frame_id, str) or not child_frame_id:
+        if not isinstance(child_frame_id, str):
+            raise ConversionTypeError("child_frame_id", "a non-empty string for TransformStamped", repr(child_frame_id))
+        if not child_frame_id:
             raise ConversionError("child_frame_id", "a non-empty string for TransformStamped", repr(child_frame_id))
         tr = Transform(translation=Vector3(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])), rotation=quat)
         return TransformStamped(header=hdr, child_frame_id=child_frame_id, transform=tr)
     pose = Pose(position=Point(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])), orientation=quat)
     if kind == "Odometry":
         if child_frame_id is not None and not isinstance(child_frame_id, str):
-            raise ConversionError("child_frame_id", "a string or None", repr(child_frame_id))
+            raise ConversionTypeError("child_frame_id", "a string or None", repr(child_frame_id))
         return Odometry(header=hdr, child_frame_id=child_frame_id or "", pose=PoseWithCovariance(pose=pose))
     if child_frame_id is not None:
         raise ConversionError("child_frame_id", f"None for {kind} (it has no child frame)", repr(child_frame_id))

@@ -22,19 +22,16 @@ def _occupancy(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return rng.uniform(-4, 4, (n, 3)), rng.integers(1, 12, n), rng.uniform(0, 1, n)
 
 
-@pytest.mark.parametrize(("label_dtype", "conf_offset", "point_step", "label_type"), [
-    ("uint16", 18, 22, PointField.UINT16),
-    ("uint32", 20, 24, PointField.UINT32),
-])
-def test_occupancy_cloud_layout(label_dtype: str, conf_offset: int, point_step: int, label_type: int) -> None:
+def test_occupancy_cloud_layout_is_pcl_xyzrgbl_aligned() -> None:
     pts, lab, conf = _occupancy(9)
-    msg = pointcloud.msg_from_occupancy(pts, lab, conf, 5, "map", label_dtype=label_dtype)
+    msg = pointcloud.msg_from_occupancy(pts, lab, conf, 5, "map")
     layout = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
     F = PointField.FLOAT32
     assert layout == [("x", 0, F, 1), ("y", 4, F, 1), ("z", 8, F, 1), ("rgb", 12, F, 1),
-                      ("label", 16, label_type, 1), ("confidence", conf_offset, F, 1)]
-    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, 9, point_step, 9 * point_step)
-    assert msg.is_dense and not msg.is_bigendian and len(msg.data) == 9 * point_step
+                      ("label", 16, PointField.UINT32, 1), ("confidence", 20, F, 1)]
+    assert all(f.offset % 4 == 0 for f in msg.fields) and msg.point_step % 4 == 0
+    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, 9, 24, 9 * 24)
+    assert msg.is_dense and not msg.is_bigendian and len(msg.data) == 9 * 24
     assert msg.header.frame_id == "map" and msg.header.stamp.nanosec == 5
 
 
@@ -43,13 +40,25 @@ def test_occupancy_cloud_exact_bytes() -> None:
     assert tuple(PALETTE[6]) == (255, 0, 65)
     msg = pointcloud.msg_from_occupancy([[1.5, -2.0, 0.25]], [6], [0.75], 0, "map")
     data = bytes(msg.data)
+    assert len(data) == 24
     assert data[0:12] == struct.pack("<fff", 1.5, -2.0, 0.25)
     assert data[12:16] == bytes([0x41, 0x00, 0xFF, 0x00])
     assert struct.unpack("<I", data[12:16])[0] == 0x00FF0041
-    assert data[16:18] == struct.pack("<H", 6)
-    assert data[18:22] == struct.pack("<f", 0.75)
-    msg32 = pointcloud.msg_from_occupancy([[1.5, -2.0, 0.25]], [6], [0.75], 0, "map", label_dtype="uint32")
-    assert bytes(msg32.data)[16:24] == struct.pack("<If", 6, 0.75)
+    assert data[16:24] == struct.pack("<If", 6, 0.75)
+
+
+def test_occupancy_from_msg_reads_the_old_uint16_layout() -> None:
+    """Bags recorded before the uint32 label (label UINT16 at 16, confidence at 18, point_step 22)."""
+    F = PointField.FLOAT32
+    fields = [PointField(name=n, offset=o, datatype=d, count=1) for n, o, d in
+              [("x", 0, F), ("y", 4, F), ("z", 8, F), ("rgb", 12, F), ("label", 16, PointField.UINT16), ("confidence", 18, F)]]
+    data = struct.pack("<fffIHf", 1.0, 2.0, 3.0, 0x00FF0041, 6, 0.5) + struct.pack("<fffIHf", -1.0, 0.0, 0.5, 0, 11, 1.0)
+    msg = PointCloud2(height=1, width=2, fields=fields, is_bigendian=False, point_step=22, row_step=44, data=data, is_dense=True)
+    back = pointcloud.occupancy_from_msg(msg)
+    assert back["label"].tolist() == [6, 11]
+    np.testing.assert_array_equal(back["xyz"], [[1, 2, 3], [-1, 0, 0.5]])
+    np.testing.assert_array_equal(back["confidence"], [0.5, 1.0])
+    assert back["rgb"][0].tolist() == [255, 0, 65]
 
 
 @pytest.mark.parametrize("n", [0, 1, 257])
@@ -132,8 +141,6 @@ def test_occupancy_input_validation() -> None:
         with pytest.raises(ConversionError) as e:
             pointcloud.msg_from_occupancy(*args, 0, "map")
         assert e.value.field == field
-    with pytest.raises(ConversionError, match="label_dtype"):
-        pointcloud.msg_from_occupancy(pts, lab, conf, 0, "map", label_dtype="uint8")
     with pytest.raises(ConversionError, match="palette"):
         pointcloud.msg_from_occupancy(pts, lab, conf, 0, "map", palette=np.zeros((12, 4), np.uint8))
 
