@@ -137,6 +137,17 @@ def rgb_from_msg(msg: Any) -> np.ndarray:
     return img
 
 
+def depth_m_from_mm(depth_u16: np.ndarray) -> np.ndarray:  # [H, W] uint16 millimetres, 0 = invalid
+    """Millimetres -> ``[H, W] float32`` metres (0 stays 0)."""
+    return depth_u16.astype(np.float32) / np.float32(MM_PER_M)
+
+
+def invalid_depth_to_zero(depth_m: np.ndarray) -> np.ndarray:  # [H, W] float32 metres, changed in place
+    """NaN, +-inf and negative depths (all physically invalid) -> 0, in place; returns ``depth_m``."""
+    depth_m[~np.isfinite(depth_m) | (depth_m < 0)] = 0.0
+    return depth_m
+
+
 def depth_m_from_msg(msg: Any) -> np.ndarray:
     """Depth image -> ``[H, W] float32`` metres; 0 marks invalid pixels.
 
@@ -148,10 +159,8 @@ def depth_m_from_msg(msg: Any) -> np.ndarray:
         raise ConversionError("encoding", f"a depth encoding, one of {list(DEPTH_ENCODINGS)}", repr(encoding))
     img = image_from_msg(msg)
     if encoding == "16UC1":
-        return img.astype(np.float32) / np.float32(MM_PER_M)
-    invalid = ~np.isfinite(img) | (img < 0)
-    img[invalid] = 0.0
-    return img
+        return depth_m_from_mm(img)
+    return invalid_depth_to_zero(img)
 
 
 def _image_msg(pixels: np.ndarray, encoding: str, stamp: StampLike, frame_id: str) -> Image:
