@@ -23,8 +23,12 @@ skipped frames added) holds ``format``, ``source``, ``layout``, ``scene``, ``gt`
 ground truth is, or null), ``fps``, ``start_ns``, ``frame_ids`` (source order) and the frame
 ids; ``read_bag_meta`` reads it back and ``frame_id_for_stamp`` maps a stamp to a source frame.
 
-Messages are built with rosbags' typestore classes and serialised with ``serialize_cdr``: the
-converter needs no rclpy. The bag is written into a temporary folder beside ``dst`` and moved
+With ``compressed`` (``--compressed jpeg|png``) the colour image goes on
+``/camera/color/image_raw/compressed`` (sensor_msgs/CompressedImage) and the depth on
+``/camera/depth/image_raw/compressedDepth`` (image_transport's compressedDepth, lossless 16UC1)
+instead of the raw topics. Messages are built by ``msg_conversions`` (rclpy message classes) and
+serialised to CDR (``bags.bagio.cdr_from_msg``, zero padding: the same source gives the same bytes):
+the converter needs the ROS message packages but no ROS graph (no ``rclpy.init``). The bag is written into a temporary folder beside ``dst`` and moved
 into place when complete, so an interrupted run never leaves a half bag at ``dst`` and
 ``overwrite=True`` only replaces an old bag once the new one is whole.
 """
@@ -46,13 +50,30 @@ from typing import Any
 import numpy as np
 
 from bags import topics as T
+from bags.bagio import (
+    bag_size_bytes,
+    cdr_from_msg,
+    check_destination,
+    frame_id_for_stamp,
+    latched_qos,
+    open_writer,
+    read_bag_meta,
+    remove_bag,
+    tf_message_cdr,
+    typestore,
+)
 from bags.errors import BagError, BagsError
 from bags.sources import SourceFrame, open_sequence
+from msg_conversions.camera_info import msg_from_intrinsics
+from msg_conversions.compressed import COLOR_FORMATS, compressed_depth_msg_from_depth_mm, compressed_msg_from_rgb
+from msg_conversions.images import msg_from_depth_mm, msg_from_rgb
+from msg_conversions.poses import msg_from_T, orthonormalize_rotation
+from std_msgs.msg import String  # the meta JSON; every other message comes from msg_conversions
+
+__all__ = ["ConvertReport", "convert_sequence", "frame_id_for_stamp", "main", "read_bag_meta"]
 
 DEFAULT_START_NS = 1_700_000_000 * 1_000_000_000
 """Default stamp of the first frame (2023-11-14T22:13:20Z): fixed, so conversions are reproducible."""
-
-_BAG_FILE_SUFFIXES = (".mcap", ".db3", ".yaml", ".zstd", ".db3-shm", ".db3-wal")
 
 # REP-103: rotation of an optical frame (z forward, x right, y down) in its body frame
 # (x forward, y left, z up): optical x -> -y, optical y -> -z, optical z -> +x.
@@ -103,187 +124,13 @@ class ConvertReport:
 
 
 # ----------------------------------------------------------------------------------------------
-# Bag folders: writer, safe overwrite, metadata
+# Messages: built by msg_conversions (rclpy classes), serialised to CDR
 # ----------------------------------------------------------------------------------------------
-def typestore() -> Any:
-    """The rosbags ROS 2 Jazzy typestore (message classes, CDR serialisation, definitions)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-def latched_qos(depth: int = 1) -> Any:
-    """rosbags ``Qos``: reliable, transient_local, keep_last ``depth`` (what a latched publisher offers)."""
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
-    zero = QosTime(0, 0)
-    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
-               zero, zero, QosLiveliness.AUTOMATIC, zero, False)  # fmt: skip
-
-
-def open_writer(path: Path, *, compress: bool = True) -> Any:
-    """A rosbags ``Writer`` (rosbag2 v9, MCAP storage, zstd-compressed chunks), not yet opened.
-
-    ``CompressionMode.STORAGE`` compresses MCAP chunks, which plain ``mcap`` readers decode
-    (unlike rosbag2's FILE / MESSAGE modes).
-    """
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-    if compress:
-        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    return writer
-
-
-def is_bag_folder(path: Path) -> bool:
-    """True for a folder holding a rosbag2 ``metadata.yaml`` and nothing but bag files."""
-    if not path.is_dir() or not (path / "metadata.yaml").is_file():
-        return False
-    return all(p.is_file() and p.name.endswith(_BAG_FILE_SUFFIXES) for p in path.iterdir())
-
-
-def check_destination(dst: Path, overwrite: bool) -> None:
-    """Refuse to write over ``dst`` unless ``overwrite`` and it is a bag folder (or an empty folder).
-
-    Never deletes anything: a file, or a folder holding other things, is refused even with
-    ``overwrite=True``.
-    """
-    if not dst.exists() and not dst.is_symlink():
-        if not dst.parent.is_dir():
-            raise BagError(f"{dst}: parent folder {dst.parent} does not exist")
-        return
-    if not overwrite:
-        raise BagError(f"{dst}: already exists; not overwriting (pass overwrite=True / --overwrite to replace a bag)")
-    if dst.is_symlink() or not dst.is_dir():
-        raise BagError(f"{dst}: exists and is not a folder; refusing to replace it even with overwrite")
-    if any(dst.iterdir()) and not is_bag_folder(dst):
-        others = sorted(p.name for p in dst.iterdir())[:5]
-        raise BagError(
-            f"{dst}: exists and holds files that are not a rosbag2 bag ({others}); "
-            "refusing to replace it even with overwrite"
-        )
-
-
-def remove_bag(dst: Path) -> None:
-    """Delete ``dst`` if it is a bag folder or an empty folder (checked again right before)."""
-    if dst.is_dir() and (not any(dst.iterdir()) or is_bag_folder(dst)):
-        shutil.rmtree(dst)
-    elif dst.exists():
-        raise BagError(f"{dst}: not a bag folder; refusing to delete it")
-
-
-def bag_size_bytes(path: Path) -> int:
-    return sum(p.stat().st_size for p in path.iterdir() if p.is_file())
-
-
-def read_bag_meta(bag: Path | str) -> dict[str, Any] | None:
-    """The tgsformer meta JSON of a bag (from ``metadata.yaml`` custom_data, else the meta topic).
-
-    None when the bag has neither (a bag not written by ``bags.convert``).
-    """
-    import yaml
-
-    from bags.play import bag_folder, open_reader
-
-    folder = bag_folder(bag)  # validates the path, raises BagError
-    try:
-        with (folder / "metadata.yaml").open() as f:
-            info = yaml.safe_load(f)["rosbag2_bagfile_information"]
-        custom = info.get("custom_data") or {}
-        if T.META_CUSTOM_DATA_KEY in custom:
-            return json.loads(custom[T.META_CUSTOM_DATA_KEY])
-    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as err:
-        raise BagError(f"{folder}: cannot read metadata.yaml custom_data: {err}") from err
-    with open_reader(folder) as reader:
-        conns = [c for c in reader.connections if c.topic == T.META]
-        for conn, _, raw in reader.messages(connections=conns):
-            return json.loads(reader.deserialize(raw, conn.msgtype).data)
-    return None
-
-
-def frame_id_for_stamp(meta: dict[str, Any], stamp_ns: int) -> str | None:
-    """Source frame id of a frame stamped ``stamp_ns`` by ``bags.convert`` (None if off the grid)."""
-    index = round((stamp_ns - meta["start_ns"]) * meta["fps"] / 1e9)
-    ids = meta["frame_ids"]
-    if 0 <= index < len(ids) and meta["start_ns"] + round(index * 1e9 / meta["fps"]) == stamp_ns:
-        return ids[index]
-    return None
-
-
-# ----------------------------------------------------------------------------------------------
-# Messages (rosbags classes)
-# ----------------------------------------------------------------------------------------------
-def _position_quat_xyzw(T_parent_child: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Translation ``[3]`` and ROS-order ``(x, y, z, w)`` quaternion of a rigid ``[4, 4]``.
-
-    The rotation is re-orthonormalised first (ScanNet writes poses with 6 decimals). The
-    quaternion order is changed in msg_conversions.poses only.
-    """
-    from msg_conversions.poses import orthonormalize_rotation, position_quat_from_matrix
-
+def _orthonormal(T_parent_child: np.ndarray) -> np.ndarray:
+    """A copy of a rigid ``[4, 4]`` with its rotation re-orthonormalised (ScanNet writes 6 decimals)."""
     Tn = np.array(T_parent_child, dtype=np.float64, copy=True)
     Tn[:3, :3] = orthonormalize_rotation(Tn[:3, :3])
-    return position_quat_from_matrix(Tn)
-
-
-class _Builder:
-    """Builds the rosbags message objects of one frame."""
-
-    def __init__(self, ts: Any) -> None:
-        self.ts = ts
-        ty = ts.types
-        self.Time, self.Header = ty["builtin_interfaces/msg/Time"], ty["std_msgs/msg/Header"]
-        self.Image, self.CameraInfo = ty[T.IMAGE_TYPE], ty[T.CAMERA_INFO_TYPE]
-        self.Roi = ty["sensor_msgs/msg/RegionOfInterest"]
-        self.PoseStamped, self.Pose = ty[T.POSE_STAMPED_TYPE], ty["geometry_msgs/msg/Pose"]
-        self.Point, self.Quaternion = ty["geometry_msgs/msg/Point"], ty["geometry_msgs/msg/Quaternion"]
-        self.Vector3, self.Transform = ty["geometry_msgs/msg/Vector3"], ty["geometry_msgs/msg/Transform"]
-        self.TransformStamped, self.TFMessage = ty["geometry_msgs/msg/TransformStamped"], ty[T.TF_TYPE]
-        self.String = ty[T.STRING_TYPE]
-
-    def cdr(self, msg: Any) -> bytes:
-        return bytes(self.ts.serialize_cdr(msg, msg.__msgtype__))
-
-    def header(self, stamp_ns: int, frame_id: str) -> Any:
-        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        return self.Header(stamp=self.Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-
-    def rgb8(self, rgb: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
-        h, w, _ = rgb.shape
-        data = np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1)
-        return self.Image(header=self.header(stamp_ns, frame_id), height=h, width=w, encoding="rgb8",
-                          is_bigendian=0, step=3 * w, data=data)  # fmt: skip
-
-    def depth16(self, depth_mm: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
-        h, w = depth_mm.shape
-        data = np.ascontiguousarray(depth_mm, dtype="<u2").view(np.uint8).reshape(-1)
-        return self.Image(header=self.header(stamp_ns, frame_id), height=h, width=w, encoding="16UC1",
-                          is_bigendian=0, step=2 * w, data=data)  # fmt: skip
-
-    def camera_info(self, K: np.ndarray, hw: tuple[int, int], stamp_ns: int, frame_id: str) -> Any:
-        P = np.zeros((3, 4))
-        P[:, :3] = K
-        return self.CameraInfo(
-            header=self.header(stamp_ns, frame_id), height=int(hw[0]), width=int(hw[1]),
-            distortion_model="plumb_bob", d=np.zeros(5), k=np.asarray(K, dtype=np.float64).reshape(9),
-            r=np.eye(3).reshape(9), p=P.reshape(12), binning_x=0, binning_y=0,
-            roi=self.Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-        )  # fmt: skip
-
-    def pose(self, T_world_cam: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
-        p, q = _position_quat_xyzw(T_world_cam)
-        return self.PoseStamped(header=self.header(stamp_ns, frame_id), pose=self.Pose(
-            position=self.Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            orientation=self.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))  # fmt: skip
-
-    def transform(self, T_parent_child: np.ndarray, stamp_ns: int, parent: str, child: str) -> Any:
-        p, q = _position_quat_xyzw(T_parent_child)
-        return self.TransformStamped(header=self.header(stamp_ns, parent), child_frame_id=child, transform=self.Transform(
-            translation=self.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            rotation=self.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))  # fmt: skip
-
-    def tf(self, transforms: list[Any]) -> Any:
-        return self.TFMessage(transforms=transforms)
+    return Tn
 
 
 def T_link_optical() -> np.ndarray:
@@ -313,6 +160,8 @@ def convert_sequence(
     max_frames: int | None = None,
     occscannet_root: Path | str | None = None,
     compress: bool = True,
+    compressed: str | None = None,
+    jpeg_quality: int = 90,
 ) -> ConvertReport:
     """Write the sequence at ``src`` as an MCAP rosbag2 bag at ``dst`` (see the module docstring).
 
@@ -332,6 +181,11 @@ def convert_sequence(
         max_frames: stop after this many written frames.
         occscannet_root: Occ-ScanNet root for an EmbodiedOcc scene whose images live elsewhere.
         compress: zstd-compress the MCAP chunks.
+        compressed: None writes raw Images; ``"jpeg"`` or ``"png"`` writes the colour image as
+            ``sensor_msgs/CompressedImage`` on ``<colour topic>/compressed`` in that format and
+            the depth as ``compressedDepth`` (16UC1, lossless PNG) on
+            ``<depth topic>/compressedDepth``, as image_transport names them.
+        jpeg_quality: JPEG quality (1..95) with ``compressed="jpeg"``.
 
     Raises:
         SourceError: the source is missing, of no known layout, or has an unreadable file.
@@ -353,6 +207,10 @@ def convert_sequence(
         raise ValueError(f"stride: expected an int >= 1, got {stride!r}")
     if max_frames is not None and (not isinstance(max_frames, int) or max_frames < 1):
         raise ValueError(f"max_frames: expected None or an int >= 1, got {max_frames!r}")
+    if compressed not in (None, *COLOR_FORMATS):
+        raise ValueError(f"compressed: expected None or one of {list(COLOR_FORMATS)}, got {compressed!r}")
+    if isinstance(jpeg_quality, bool) or not isinstance(jpeg_quality, int) or not 1 <= jpeg_quality <= 95:
+        raise ValueError(f"jpeg_quality: expected an int in 1..95, got {jpeg_quality!r}")
     depth_frame = image_frame_id if depth_frame_id is None else depth_frame_id
     seq = open_sequence(src, occscannet_root=occscannet_root)
     check_destination(dst, overwrite)
@@ -375,6 +233,8 @@ def convert_sequence(
         "frames": {"map": map_frame, "color": image_frame_id, "depth": depth_frame, "base": base_frame_id},
         "created_by": "bags.convert",
     }
+    if compressed is not None:
+        meta["image_transport"] = {"color": f"compressed ({compressed})", "depth": "compressedDepth (png)"}
 
     tmp_parent = dst.parent / f".{dst.name}.partial-{os.getpid()}"
     if tmp_parent.exists():
@@ -387,7 +247,6 @@ def convert_sequence(
     try:
         writer = open_writer(tmp, compress=compress)
         ts = typestore()
-        b = _Builder(ts)
         with writer:
             conns: dict[str, Any] = {}
 
@@ -397,16 +256,19 @@ def convert_sequence(
                     conns[topic] = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=qos)
                 return conns[topic]
 
-            def put(topic: str, msgtype: str, msg: Any, stamp_ns: int, latched: bool = False) -> None:
-                writer.write(conn(topic, msgtype, latched), stamp_ns, b.cdr(msg))
+            def put(topic: str, msgtype: str, cdr: bytes, stamp_ns: int, latched: bool = False) -> None:
+                writer.write(conn(topic, msgtype, latched), stamp_ns, cdr)
                 counts[topic] = counts.get(topic, 0) + 1
 
-            put(T.META, T.STRING_TYPE, b.String(data=json.dumps(meta)), start_ns, latched=True)
+            def transform(T_parent_child: np.ndarray, stamp_ns: int, parent: str, child: str) -> Any:
+                return msg_from_T(_orthonormal(T_parent_child), stamp_ns, parent, "TransformStamped", child)
+
+            put(T.META, T.STRING_TYPE, cdr_from_msg(String(data=json.dumps(meta)), ts), start_ns, latched=True)
             if with_tf:
-                statics = [b.transform(T_link_optical(), start_ns, base_frame_id, image_frame_id)]
+                statics = [transform(T_link_optical(), start_ns, base_frame_id, image_frame_id)]
                 if depth_frame != image_frame_id:
-                    statics.append(b.transform(T_link_optical(), start_ns, base_frame_id, depth_frame))
-                put(T.TF_STATIC, T.TF_TYPE, b.tf(statics), start_ns, latched=True)
+                    statics.append(transform(T_link_optical(), start_ns, base_frame_id, depth_frame))
+                put(T.TF_STATIC, T.TF_TYPE, tf_message_cdr(statics, ts), start_ns, latched=True)
             T_opt_link = np.linalg.inv(T_link_optical())
 
             bar = tqdm(total=len(range(0, len(seq), stride)), unit="frame", desc=seq.scene, disable=not progress,
@@ -415,15 +277,26 @@ def convert_sequence(
             for frame in seq.frames(stride=stride, max_frames=max_frames):
                 s = stamp_of(frame.index)
                 rgb_hw = frame.rgb.shape[:2]
-                put(T.COLOR_IMAGE, T.IMAGE_TYPE, b.rgb8(frame.rgb, s, image_frame_id), s)
-                put(T.COLOR_INFO, T.CAMERA_INFO_TYPE, b.camera_info(frame.K_color, rgb_hw, s, image_frame_id), s)
+                if compressed is None:
+                    put(T.COLOR_IMAGE, T.IMAGE_TYPE, cdr_from_msg(msg_from_rgb(frame.rgb, s, image_frame_id), ts), s)
+                else:
+                    msg = compressed_msg_from_rgb(frame.rgb, s, image_frame_id, fmt=compressed, quality=jpeg_quality)
+                    put(T.COLOR_IMAGE_COMPRESSED, T.COMPRESSED_IMAGE_TYPE, cdr_from_msg(msg, ts), s)
+                info = msg_from_intrinsics(frame.K_color, rgb_hw, s, image_frame_id)
+                put(T.COLOR_INFO, T.CAMERA_INFO_TYPE, cdr_from_msg(info, ts), s)
                 if frame.depth_mm is not None and frame.K_depth is not None:
-                    put(T.DEPTH_IMAGE, T.IMAGE_TYPE, b.depth16(frame.depth_mm, s, depth_frame), s)
-                    put(T.DEPTH_INFO, T.CAMERA_INFO_TYPE, b.camera_info(frame.K_depth, frame.depth_mm.shape, s, depth_frame), s)
-                put(T.POSE, T.POSE_STAMPED_TYPE, b.pose(frame.T_world_cam, s, map_frame), s)
+                    if compressed is None:
+                        put(T.DEPTH_IMAGE, T.IMAGE_TYPE, cdr_from_msg(msg_from_depth_mm(frame.depth_mm, s, depth_frame), ts), s)
+                    else:
+                        msg = compressed_depth_msg_from_depth_mm(frame.depth_mm, s, depth_frame)
+                        put(T.DEPTH_IMAGE_COMPRESSED, T.COMPRESSED_IMAGE_TYPE, cdr_from_msg(msg, ts), s)
+                    info = msg_from_intrinsics(frame.K_depth, frame.depth_mm.shape, s, depth_frame)
+                    put(T.DEPTH_INFO, T.CAMERA_INFO_TYPE, cdr_from_msg(info, ts), s)
+                pose = msg_from_T(_orthonormal(frame.T_world_cam), s, map_frame, "PoseStamped")
+                put(T.POSE, T.POSE_STAMPED_TYPE, cdr_from_msg(pose, ts), s)
                 if with_tf:
                     T_world_link = frame.T_world_cam @ T_opt_link
-                    put(T.TF, T.TF_TYPE, b.tf([b.transform(T_world_link, s, map_frame, base_frame_id)]), s)
+                    put(T.TF, T.TF_TYPE, tf_message_cdr([transform(T_world_link, s, map_frame, base_frame_id)], ts), s)
                 written_ids.append(frame.frame_id)
                 stamps.append(s)
                 bar.update(len(written_ids) + len(seq.skipped_frame_ids) - bar.n)
@@ -462,6 +335,9 @@ def main(argv: Seq[str] | None = None) -> int:
     ap.add_argument("--image-frame-id", default=T.COLOR_FRAME)
     ap.add_argument("--map-frame", default=T.MAP_FRAME)
     ap.add_argument("--occscannet-root", type=Path, default=None, help="Occ-ScanNet root of an EmbodiedOcc scene")
+    ap.add_argument("--compressed", choices=COLOR_FORMATS, default=None,
+                    help="write colour as CompressedImage (jpeg / png) on <topic>/compressed and depth as compressedDepth")
+    ap.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1..95 with --compressed jpeg")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     try:
@@ -469,7 +345,7 @@ def main(argv: Seq[str] | None = None) -> int:
             args.src, args.dst, fps=args.fps, start_ns=args.start_ns, with_tf=args.tf,
             image_frame_id=args.image_frame_id, map_frame=args.map_frame, progress=not args.no_progress,
             overwrite=args.overwrite, stride=args.stride, max_frames=args.max_frames,
-            occscannet_root=args.occscannet_root,
+            occscannet_root=args.occscannet_root, compressed=args.compressed, jpeg_quality=args.jpeg_quality,
         )  # fmt: skip
     except (BagsError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

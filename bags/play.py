@@ -29,105 +29,28 @@ services (they need the node to be spun, as the CLI does).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import importlib
 import sys
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from bags import topics as T
+from bags.bagio import bag_folder, is_latched, open_reader, resolve_msg_class, split_ros_args
 from bags.errors import BagError, BagsError
+
+__all__ = ["BagPlayer", "PlayReport", "bag_folder", "main", "open_reader", "parse_remap", "resolve_msg_class"]
 
 MAX_LATCHED_DEPTH = 1000
 SENSOR_QOS_CHOICES = ("reliable", "best_effort")
 
 
 # ----------------------------------------------------------------------------------------------
-# Opening bags with errors that name the path
+# QoS of the published topics
 # ----------------------------------------------------------------------------------------------
-def bag_folder(bag: Path | str) -> Path:
-    """The rosbag2 folder of ``bag`` (a folder, or a ``.mcap`` / ``metadata.yaml`` inside one).
-
-    Raises ``BagError`` naming the path for a missing path, a 0-byte file, a file outside a bag
-    folder, or a folder without ``metadata.yaml``.
-    """
-    p = Path(bag)
-    if not p.exists():
-        raise BagError(f"{p}: bag does not exist; expected a rosbag2 folder (metadata.yaml + .mcap)")
-    if p.is_file():
-        if p.stat().st_size == 0:
-            raise BagError(f"{p}: is an empty (0-byte) file; expected a rosbag2 bag folder (metadata.yaml + .mcap)")
-        if (p.parent / "metadata.yaml").is_file() and (p.suffix in (".mcap", ".db3") or p.name == "metadata.yaml"):
-            return p.parent
-        raise BagError(
-            f"{p}: is a file without a metadata.yaml beside it; expected a rosbag2 bag folder "
-            "(metadata.yaml + .mcap), e.g. one written by `python -m bags.convert` or `ros2 bag record`"
-        )
-    meta = p / "metadata.yaml"
-    if not meta.is_file():
-        inside = sorted(x.name for x in p.iterdir())[:5]
-        raise BagError(f"{p}: folder has no metadata.yaml; expected a rosbag2 bag folder (found {inside or 'nothing'})")
-    if meta.stat().st_size == 0:
-        raise BagError(f"{meta}: is empty (0 bytes); expected rosbag2 bag metadata")
-    return p
-
-
-@contextlib.contextmanager
-def open_reader(bag: Path | str) -> Iterator[Any]:
-    """An opened rosbags ``AnyReader`` on ``bag``; every rosbags failure becomes ``BagError``."""
-    from rosbags.highlevel import AnyReader
-
-    from bags.convert import typestore
-
-    folder = bag_folder(bag)
-    try:
-        reader = AnyReader([folder], default_typestore=typestore())
-        reader.open()
-    except Exception as err:  # rosbags raises AnyReaderError, ReaderError, KeyError, struct errors ...
-        raise BagError(f"{folder}: not a readable rosbag2 bag: {type(err).__name__}: {err}") from err
-    try:
-        yield reader
-    finally:
-        reader.close()
-
-
-def resolve_msg_class(msgtype: str) -> Any:
-    """The rclpy message class of ``'pkg/msg/Name'``; ``LookupError`` saying why when unavailable."""
-    parts = msgtype.split("/")
-    if len(parts) != 3 or not all(parts):
-        raise LookupError(f"message type {msgtype!r}: expected 'package/msg/Name'")
-    try:
-        from rosidl_runtime_py.utilities import get_message  # type: ignore[import-not-found]
-    except ImportError:
-        get_message = None
-    if get_message is not None:
-        try:
-            return get_message(msgtype)
-        except (AttributeError, ModuleNotFoundError, ValueError) as err:
-            raise LookupError(f"message type {msgtype!r} is not importable: {err}") from err
-    pkg, kind, name = parts
-    try:
-        module = importlib.import_module(f"{pkg}.{kind}")
-    except ImportError as err:
-        raise LookupError(f"message type {msgtype!r}: python package {pkg!r} is not installed ({err})") from err
-    try:
-        return getattr(module, name)
-    except AttributeError:
-        raise LookupError(f"message type {msgtype!r}: {pkg}.{kind} has no {name}") from None
-
-
-def is_latched(offered_qos_profiles: Seq[Any]) -> bool:
-    """True when a recorded offered QoS list (rosbags ``Qos``) is transient_local."""
-    from rosbags.interfaces import QosDurability
-
-    return any(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered_qos_profiles)
-
-
 def sensor_qos_profile(sensor_qos: Any) -> Any:
     """rclpy ``QoSProfile`` of ``"reliable"`` / ``"best_effort"`` (or a QoSProfile passed through)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -549,18 +472,6 @@ def parse_remap(items: Seq[str]) -> dict[str, str]:
             raise ValueError(f"--remap: expected FROM:=TO, got {item!r}")
         out[src] = dst
     return out
-
-
-def split_ros_args(argv: Seq[str] | None) -> tuple[list[str], list[str]]:
-    """``(our args, ROS args)``: everything from ``--ros-args`` on goes to ``rclpy.init`` only.
-
-    Keeps rcl from reading our own ``--remap a:=b`` items as (deprecated) node remap rules.
-    """
-    args = list(sys.argv[1:] if argv is None else argv)
-    if "--ros-args" in args:
-        i = args.index("--ros-args")
-        return args[:i], args[i:]
-    return args, []
 
 
 def main(argv: Seq[str] | None = None) -> int:

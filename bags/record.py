@@ -26,9 +26,16 @@ from collections.abc import Sequence as Seq
 from pathlib import Path
 from typing import Any, Literal
 
-from bags.convert import check_destination, latched_qos, open_writer, remove_bag, typestore
+from bags.bagio import (
+    check_destination,
+    latched_qos,
+    open_writer,
+    remove_bag,
+    resolve_msg_class,
+    split_ros_args,
+    typestore,
+)
 from bags.errors import BagsError
-from bags.play import resolve_msg_class, split_ros_args
 
 DEFAULT_EXCLUDE = ("/rosout", "/parameter_events")
 STAMP_CHOICES = ("receive", "header")

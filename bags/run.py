@@ -1,11 +1,16 @@
 """``tgsformer run``: the mapper pipeline straight from a bag, without DDS.
 
-Reads the bag in log-time order, pairs each colour image with its depth (same stamp within
+Works on any rosbag2 bag with a colour image, its camera_info and a pose: topic names come from
+the flags or are detected by message type (``detect_topics``); colour is ``sensor_msgs/Image``
+(rgb8 / bgr8 / rgba8 / bgra8 / mono8) or ``CompressedImage`` (JPEG / PNG), depth ``Image``
+(16UC1 / 32FC1) or ``compressedDepth``; poses PoseStamped, PoseWithCovarianceStamped, Odometry
+or TransformStamped. Reads the bag in log-time order, pairs each colour image with its depth (same stamp within
 ``slop``), camera_info and pose (SE(3) interpolation, as the node does), and feeds every frame
 to the same :class:`~tgsformer_core.pipeline.MappingPipeline` the node runs, with no drops: the
 result is deterministic and is what the node publishes when it keeps up. When the bag was
 converted from a dataset with ground truth (``/tgsformer/meta``), the final map is scored with
-the embodied protocol (global grid, voxels observed at least once).
+the embodied protocol (global grid, voxels observed at least once); otherwise the summary says
+``"ground_truth": "no ground truth in this bag"`` and nothing is scored.
 """
 
 from __future__ import annotations
@@ -21,7 +26,15 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from bags import topics as T
+from bags.bagio import frame_id_for_stamp, open_reader, read_bag_meta
 from bags.errors import BagError
+
+AUTO = "auto"
+"""Topic argument value meaning "detect it by message type" (``detect_topics``)."""
+
+NO_GROUND_TRUTH = "no ground truth in this bag"
+
+_IMAGE_TYPES = (T.IMAGE_TYPE, T.COMPRESSED_IMAGE_TYPE)
 
 
 @dataclass
@@ -35,6 +48,10 @@ class RunReport:
     memory_primitives: list[int] = field(default_factory=list)
     memory_bytes: list[int] = field(default_factory=list)
     metrics: dict[str, Any] | None = None
+    ground_truth: str = NO_GROUND_TRUTH
+    """What the map was scored against (the meta's ``gt`` kind), or why it was not."""
+    topics: dict[str, str | None] = field(default_factory=dict)
+    """The topics read: image, depth (None: not used), camera_info, pose."""
     occupancy: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     """stamp_ns -> ``{centers, labels, confidences}`` of each frame's local occupancy."""
 
@@ -48,6 +65,8 @@ class RunReport:
             "final_memory_primitives": self.memory_primitives[-1] if self.memory_primitives else 0,
             "final_memory_mb": round((self.memory_bytes[-1] if self.memory_bytes else 0) / 2**20, 3),
             "primitives_per_frame": round(float(np.mean(self.primitives_per_frame)), 1) if self.primitives_per_frame else 0.0,
+            "topics": dict(self.topics),
+            "ground_truth": self.ground_truth,
         }
         if self.metrics is not None:
             out["iou"] = round(100 * self.metrics["iou"], 2)
@@ -66,31 +85,101 @@ class BagFrame:
     depth_m: np.ndarray | None
 
 
+def _is_depth_topic(topic: str) -> bool:
+    return "depth" in topic.lower()
+
+
+def _pick(kind: str, flag: str, candidates: list[tuple[str, str]], preferred: tuple[str, ...]) -> str:
+    """One topic of ``candidates`` ((topic, msgtype)): a preferred name, else the only one (raw Image first)."""
+    names = [t for t, _ in candidates]
+    for name in preferred:
+        if name in names:
+            return name
+    if len(names) == 1:
+        return names[0]
+    raw = [t for t, ty in candidates if ty == T.IMAGE_TYPE]
+    if len(raw) == 1:
+        return raw[0]
+    if not names:
+        raise BagError(f"no {kind} topic in the bag; name one with {flag}")
+    raise BagError(f"several {kind} topics in the bag: {sorted(names)}; choose one with {flag}")
+
+
+def detect_topics(
+    connections: list[tuple[str, str]],  # (topic, msgtype) of every connection in the bag
+    image_topic: str = AUTO,
+    depth_topic: str | None = AUTO,
+    info_topic: str = AUTO,
+    pose_topic: str = AUTO,
+) -> dict[str, str | None]:
+    """The ``image``, ``depth``, ``camera_info`` and ``pose`` topics to read (``AUTO`` = by type).
+
+    - image: ``sensor_msgs/Image`` or ``CompressedImage`` without "depth" in its name;
+      ``/camera/color/image_raw`` (then its ``/compressed``) first, else the only one, else the
+      only raw Image.
+    - depth: the same, with "depth" in its name (``compressedDepth`` included); None (no depth)
+      when the bag has none. ``depth_topic=None`` reads no depth.
+    - camera_info: the image's sibling ``camera_info`` (``/a/b/image_raw[/compressed]`` ->
+      ``/a/b/camera_info``), else the only CameraInfo without "depth" in its name.
+    - pose: a PoseStamped / PoseWithCovarianceStamped / Odometry / TransformStamped topic,
+      ``/camera/pose`` first, else the only one.
+
+    ``BagError`` names the candidates and the flag when the choice is ambiguous or missing.
+    """
+    types = dict(connections)
+    images = [(t, ty) for t, ty in connections if ty in _IMAGE_TYPES]
+    out: dict[str, str | None] = {}
+    if image_topic == AUTO:
+        image_topic = _pick("colour image", "--image-topic", [c for c in images if not _is_depth_topic(c[0])],
+                            (T.COLOR_IMAGE, T.COLOR_IMAGE_COMPRESSED))  # fmt: skip
+    out["image"] = image_topic
+    if depth_topic == AUTO:
+        depth = [c for c in images if _is_depth_topic(c[0])]
+        depth_topic = _pick("depth image", "--depth-topic", depth, (T.DEPTH_IMAGE, T.DEPTH_IMAGE_COMPRESSED)) if depth else None
+    out["depth"] = depth_topic
+    if info_topic == AUTO:
+        base = image_topic.removesuffix("/compressed")
+        sibling = base.rsplit("/", 1)[0] + "/camera_info"
+        infos = [(t, ty) for t, ty in connections if ty == T.CAMERA_INFO_TYPE and not _is_depth_topic(t)]
+        info_topic = sibling if types.get(sibling) == T.CAMERA_INFO_TYPE else _pick("camera_info", "--info-topic", infos, (T.COLOR_INFO,))
+    out["camera_info"] = info_topic
+    if pose_topic == AUTO:
+        poses = [(t, ty) for t, ty in connections if ty in T.POSE_TYPES]
+        pose_topic = _pick("pose", "--pose-topic", poses, (T.POSE,))
+    out["pose"] = pose_topic
+    return out
+
+
 def iter_bag_frames(
     bag: Path,
-    image_topic: str = T.COLOR_IMAGE,
-    depth_topic: str | None = T.DEPTH_IMAGE,
-    info_topic: str = T.COLOR_INFO,
-    pose_topic: str = T.POSE,
+    image_topic: str = AUTO,
+    depth_topic: str | None = AUTO,
+    info_topic: str = AUTO,
+    pose_topic: str = AUTO,
     slop_ns: int = 20_000_000,
     pose_tolerance_ns: int = 100_000_000,
     skipped: dict[str, int] | None = None,
+    topics_used: dict[str, str | None] | None = None,
 ) -> Iterator[BagFrame]:
-    """Synchronised frames of ``bag`` in stamp order (every image that can be paired)."""
+    """Synchronised frames of ``bag`` in stamp order (every image that can be paired).
+
+    Topics as in ``detect_topics``; the ones chosen are written into ``topics_used``.
+    """
     from msg_conversions.camera_info import intrinsics_from_msg
+    from msg_conversions.compressed import depth_m_from_compressed_depth_msg, rgb_from_compressed_msg
     from msg_conversions.errors import ConversionError
     from msg_conversions.images import depth_m_from_msg, rgb_from_msg
     from msg_conversions.poses import T_world_cam_from_msg
     from msg_conversions.stamps import stamp_ns_from_msg
     from tgsformer_ros.pose_buffer import Lookup, PoseBuffer, nearest_within
 
-    from bags.play import open_reader
-
     skipped = {} if skipped is None else skipped
     poses = PoseBuffer(max_age_ns=3_600 * 10**9, tolerance_ns=pose_tolerance_ns)
     depths: dict[int, Any] = {}
     infos: list[tuple[int, np.ndarray, tuple[int, int]]] = []
     pending: list[tuple[int, Any]] = []
+    decode_rgb: Callable[[Any], np.ndarray] = rgb_from_msg
+    decode_depth: Callable[[Any], np.ndarray] = depth_m_from_msg
 
     def skip(kind: str) -> None:
         skipped[kind] = skipped.get(kind, 0) + 1
@@ -115,8 +204,8 @@ def iter_bag_frames(
                 skip("no_pose")
                 continue
             try:
-                rgb = rgb_from_msg(msg)
-                dm = depth_m_from_msg(depth) if depth is not None else None
+                rgb = decode_rgb(msg)
+                dm = decode_depth(depth) if depth is not None else None
             except ConversionError:
                 skip("bad_image")
                 continue
@@ -128,12 +217,25 @@ def iter_bag_frames(
             yield BagFrame(stamp, rgb, K, Tw, dm)
 
     with open_reader(bag) as reader:
+        try:
+            chosen = detect_topics([(c.topic, c.msgtype) for c in reader.connections], image_topic, depth_topic or None,
+                                   info_topic, pose_topic)  # fmt: skip
+        except BagError as err:
+            raise BagError(f"{bag}: {err}") from err
+        image_topic, depth_topic, info_topic, pose_topic = (chosen[k] for k in ("image", "depth", "camera_info", "pose"))
+        if topics_used is not None:
+            topics_used.update(chosen)
         wanted = {image_topic, info_topic, pose_topic} | ({depth_topic} if depth_topic else set())
         conns = [c for c in reader.connections if c.topic in wanted]
         present = {c.topic for c in conns}
         missing = sorted(t for t in wanted if t not in present)
         if missing:
             raise BagError(f"{bag}: topics {missing} are missing (bag has {sorted(c.topic for c in reader.connections)})")
+        for c in conns:
+            if c.topic == image_topic and c.msgtype == T.COMPRESSED_IMAGE_TYPE:
+                decode_rgb = rgb_from_compressed_msg
+            elif c.topic == depth_topic and c.msgtype == T.COMPRESSED_IMAGE_TYPE:
+                decode_depth = depth_m_from_compressed_depth_msg
         t_ns = 0
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
@@ -181,7 +283,6 @@ def run_bag(
     **topic_kw: Any,
 ) -> RunReport:
     """Run the pipeline over every frame of ``bag``; score the final map when ground truth exists."""
-    from bags.convert import frame_id_for_stamp, read_bag_meta
     from tgsformer_core.pipeline import MappingPipeline
 
     bag = Path(bag)
@@ -193,13 +294,15 @@ def run_bag(
     report = RunReport()
     observed = None
     gt = load_ground_truth(meta)
+    if gt is not None:
+        report.ground_truth = str(meta["gt"]["kind"])
     bar = None
     if progress:
         from tqdm import tqdm
 
         total = len(meta["frame_ids"]) if meta and "frame_ids" in meta else None
         bar = tqdm(total=total if max_frames is None else max_frames, desc=f"run {bag.name}", unit="frame", dynamic_ncols=True)
-    for fr in iter_bag_frames(bag, skipped=report.skipped, **topic_kw):
+    for fr in iter_bag_frames(bag, skipped=report.skipped, topics_used=report.topics, **topic_kw):
         if max_frames is not None and report.frames >= max_frames:
             break
         t0 = time.perf_counter()
@@ -236,6 +339,8 @@ def run_bag(
         labels, grid, _ = gt
         score_global(metrics, pipeline.memory.all(), grid, labels, observed)
         report.metrics = metrics.compute()
+    elif gt is not None:
+        report.ground_truth = f"{report.ground_truth}: no frame of the run matched it, not scored"
     if visualizer is not None:
         c, lab, _, _ = pipeline.global_map()
         visualizer.log_global_map(c, lab)
@@ -248,10 +353,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped tiny model)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--image-topic", default=T.COLOR_IMAGE)
-    p.add_argument("--depth-topic", default=T.DEPTH_IMAGE)
-    p.add_argument("--info-topic", default=T.COLOR_INFO)
-    p.add_argument("--pose-topic", default=T.POSE)
+    p.add_argument("--image-topic", default=AUTO, help="colour Image / CompressedImage topic (default: detected by type)")
+    p.add_argument("--depth-topic", default=AUTO, help="depth Image / compressedDepth topic; '' for none (default: detected)")
+    p.add_argument("--info-topic", default=AUTO, help="camera_info of the image (default: its sibling camera_info)")
+    p.add_argument("--pose-topic", default=AUTO, help="PoseStamped / PoseWithCovarianceStamped / Odometry / TransformStamped topic")
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a Rerun file of the run")
     p.add_argument("--save-map", default=None, metavar="FILE.safetensors", help="write the final Gaussian memory")
     p.add_argument("--json", default=None, help="write the summary as JSON here")
@@ -287,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = report.summary()
     if report.metrics is not None:
         print(format_table(report.metrics, "embodied protocol (final map)"))
+    else:
+        print(f"tgsformer run: {report.ground_truth}; the map is not scored")
     print(json.dumps(summary, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2))

@@ -13,6 +13,10 @@ COLOR_IMAGE = "/camera/color/image_raw"
 """sensor_msgs/Image, ``rgb8``, at the source colour size."""
 DEPTH_IMAGE = "/camera/depth/image_raw"
 """sensor_msgs/Image, ``16UC1`` millimetres (0 = invalid), at the source depth size."""
+COLOR_IMAGE_COMPRESSED = COLOR_IMAGE + "/compressed"
+"""sensor_msgs/CompressedImage (JPEG / PNG), image_transport's ``compressed`` sub-topic (``--compressed``)."""
+DEPTH_IMAGE_COMPRESSED = DEPTH_IMAGE + "/compressedDepth"
+"""sensor_msgs/CompressedImage, image_transport's ``compressedDepth`` (16UC1 PNG) sub-topic (``--compressed``)."""
 COLOR_INFO = "/camera/color/camera_info"
 DEPTH_INFO = "/camera/depth/camera_info"
 POSE = "/camera/pose"
@@ -35,8 +39,16 @@ DEPTH_FRAME = "camera_depth_optical_frame"
 
 # --- message types (rosbag2 / rosidl spelling) -------------------------------------------------
 IMAGE_TYPE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 POSE_STAMPED_TYPE = "geometry_msgs/msg/PoseStamped"
+POSE_TYPES = (
+    POSE_STAMPED_TYPE,
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "nav_msgs/msg/Odometry",
+    "geometry_msgs/msg/TransformStamped",
+)
+"""Pose message types ``tgsformer run`` (and the node) read."""
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 STRING_TYPE = "std_msgs/msg/String"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
