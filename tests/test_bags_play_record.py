@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bags import topics as T
@@ -257,3 +258,42 @@ def test_player_errors(ros, bag, tmp_path):
     finally:
         node.destroy_node()
     assert (rec / "notes.txt").read_text() == "keep"
+
+
+def test_play_compressed_bag_subscriber_decodes_the_source_frames(ros, tmp_path):
+    """A ``--compressed png`` bag played through rclpy: a CompressedImage subscriber gets the source pixels."""
+    import rclpy
+    from sensor_msgs.msg import CompressedImage
+
+    from msg_conversions.compressed import depth_m_from_compressed_depth_msg, rgb_from_compressed_msg
+
+    src = fx.write_occscannet_root(tmp_path / "occ")
+    out = tmp_path / "cbag"
+    fx.convert_sequence(src, out, fps=10.0, progress=False, compressed="png")
+    ctx, executor = ros
+    node = rclpy.create_node("test_compressed_sub", context=ctx)
+    got: dict[str, list] = {T.COLOR_IMAGE_COMPRESSED: [], T.DEPTH_IMAGE_COMPRESSED: []}
+    for topic, msgs in got.items():
+        node.create_subscription(CompressedImage, topic, msgs.append, 10)
+    executor.add_node(node)
+    player = BagPlayer(out, context=ctx, rate=5.0, topics=list(got), publish_clock=False)
+    try:
+        assert set(player.output_topics) == set(got)
+        assert player.wait_for_subscribers(5.0)
+        player.play()
+        assert wait_until(lambda: all(len(m) == 4 for m in got.values()))
+    finally:
+        player.close()
+        executor.remove_node(node)
+        node.destroy_node()
+    frames = list(open_sequence_frames(src))
+    for k, (c, d) in enumerate(zip(got[T.COLOR_IMAGE_COMPRESSED], got[T.DEPTH_IMAGE_COMPRESSED])):
+        assert c.format == "rgb8; png compressed bgr8" and d.format == "16UC1; compressedDepth png"
+        np.testing.assert_array_equal(rgb_from_compressed_msg(c), frames[k].rgb)
+        np.testing.assert_array_equal(depth_m_from_compressed_depth_msg(d), frames[k].depth_mm.astype(np.float32) / np.float32(1000))
+
+
+def open_sequence_frames(src):
+    from bags.sources import open_sequence
+
+    return open_sequence(src).frames()
