@@ -302,13 +302,17 @@ def quantise_inverse_depth(
             raise ConversionTypeError(name, "a number", type(value).__name__)
         if not (np.isfinite(value) and value > 0):
             raise ConversionError(name, "a finite number > 0", value)
-    z0, dmax = np.float32(depth_quantization), np.float32(depth_max_m)
-    a = np.float32(z0 * (z0 + np.float32(1.0)))
-    b = np.float32(np.float32(1.0) - a / dmax)
-    if not (np.isfinite(a) and np.isfinite(b) and a / (np.float32(65535.0) - b) < dmax):
-        raise ConversionError("depth_quantization", "a / (65535 - b) < depth_max (a representable range)", f"a={a}, b={b}")
-    d = np.asarray(depth_m, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):  # checked just below
+        z0, dmax = np.float32(depth_quantization), np.float32(depth_max_m)
+        a = np.float32(z0 * (z0 + np.float32(1.0)))
+        b = np.float32(np.float32(1.0) - a / dmax)
+        usable = bool(dmax > 0 and a > 0 and np.isfinite(a) and np.isfinite(b) and a / (np.float32(65535.0) - b) < dmax)
+    if not usable:  # float32 underflow / overflow of the parameters, or no depth left to represent
+        raise ConversionError(
+            "depth_quantization", "float32 a = z0 (z0 + 1) > 0, finite b, a / (65535 - b) < depth_max", f"a={a}, b={b}"
+        )
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        d = np.asarray(depth_m).astype(np.float32)  # float64 beyond float32 becomes inf: invalid
         x = a / d + b
     ok = np.isfinite(d) & (d > 0) & (d < dmax) & np.isfinite(x) & (x >= 1.0) & (x < 65536.0)
     v = np.zeros(d.shape, dtype=np.uint16)

@@ -53,6 +53,9 @@ OCCUPANCY_POINT_DTYPE: np.dtype = np.dtype(
 )
 """Little-endian structured dtype of one occupancy point (see the module table)."""
 
+_MAX_POINT_STEP: int = 2**20
+"""Largest ``point_step`` read (1 MiB per point; numpy dtypes need a C int itemsize)."""
+
 _OCCUPANCY_DATATYPES: tuple[int, ...] = (PointField.FLOAT32,) * 4 + (PointField.UINT32, PointField.FLOAT32)
 
 
@@ -150,6 +153,8 @@ def pointcloud2_dtype(msg: Any) -> np.dtype:
     what = "a sensor_msgs/PointCloud2"
     order = ">" if flag_field(msg, "is_bigendian", what) else "<"
     point_step = int_field(msg, "point_step", what)
+    if not 0 < point_step <= _MAX_POINT_STEP:
+        raise ConversionError("point_step", f"in 1..{_MAX_POINT_STEP}", point_step)
     names, formats, offsets = [], [], []
     fields = field_of(msg, "fields", what)
     if isinstance(fields, (str, bytes)) or not hasattr(fields, "__iter__"):

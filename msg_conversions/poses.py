@@ -102,7 +102,8 @@ def _unit_quat_wxyz(q_wxyz: np.ndarray, field: str) -> np.ndarray:
     """Reject non-finite or far-from-unit quaternions; normalise the rest."""
     if not np.isfinite(q_wxyz).all():
         raise ConversionError(field, "finite quaternion", q_wxyz.tolist())
-    norm = float(np.linalg.norm(q_wxyz))
+    with np.errstate(over="ignore"):  # |q| ~ 1e154 overflows to inf: rejected below
+        norm = float(np.linalg.norm(q_wxyz))
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise ConversionError(field, f"unit quaternion (| |q| - 1 | <= {QUAT_NORM_TOL})", f"|q| = {norm:.6g}")
     return q_wxyz / norm
