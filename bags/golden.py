@@ -111,7 +111,7 @@ def replay_through_node(input_bag: Path, n_frames: int, work: Path, record_to: P
 
 def recorded_outputs(bag: Path) -> dict[int, dict[str, np.ndarray]]:
     """Occupancy clouds recorded in ``bag`` on :data:`OUTPUT_TOPIC`, by header stamp."""
-    from bags.play import open_reader
+    from bags.bagio import open_reader
     from msg_conversions.pointcloud import occupancy_from_msg
     from msg_conversions.stamps import stamp_ns_from_msg
 
