@@ -44,7 +44,7 @@ from sensor_msgs.msg import CompressedImage
 
 from msg_conversions._fields import field_of, str_field, uint8_buffer
 from msg_conversions.errors import ConversionError, ConversionTypeError
-from msg_conversions.images import depth_m_from_mm, invalid_depth_to_zero
+from msg_conversions.images import check_image_array, depth_m_from_mm, invalid_depth_to_zero
 from msg_conversions.stamps import StampLike, header
 
 COLOR_FORMATS: tuple[str, ...] = ("jpeg", "png")
@@ -230,10 +230,10 @@ def _compressed_msg(data: bytes, fmt: str, stamp: StampLike, frame_id: str) -> C
 
 
 def _check_image(name: str, arr: Any, dtype: Any, ndim: int) -> np.ndarray:
-    if not isinstance(arr, np.ndarray):
-        raise ConversionTypeError(name, "a numpy array", type(arr).__name__)
-    if arr.ndim != ndim or (ndim == 3 and arr.shape[2] != 3) or 0 in arr.shape:
-        raise ConversionError(name, "shape [H, W, 3], H, W > 0" if ndim == 3 else "shape [H, W], H, W > 0", list(arr.shape))
+    """A non-empty ``[H, W]`` / ``[H, W, 3]`` array of ``dtype`` (None: any); JPEG / PNG need H, W > 0."""
+    arr = check_image_array(name, arr, ndim, 3 if ndim == 3 else None)
+    if 0 in arr.shape[:2]:
+        raise ConversionError(name, "a shape with H > 0 and W > 0", list(arr.shape))
     if dtype is not None and arr.dtype != dtype:
         raise ConversionTypeError(name, f"dtype {np.dtype(dtype)}", arr.dtype)
     return arr

@@ -177,7 +177,8 @@ def _image_msg(pixels: np.ndarray, encoding: str, stamp: StampLike, frame_id: st
     )
 
 
-def _check_array(name: str, arr: Any, ndim: int, last: int | None = None) -> np.ndarray:
+def check_image_array(name: str, arr: Any, ndim: int, last: int | None = None) -> np.ndarray:
+    """``arr`` if it is an ndarray ``[H, W]`` (``ndim`` 2) or ``[H, W, last]``; else ConversionError / ConversionTypeError."""
     if not isinstance(arr, np.ndarray):
         raise ConversionTypeError(name, "a numpy array", type(arr).__name__)
     if arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
@@ -193,7 +194,7 @@ def msg_from_rgb(
     encoding: str = "rgb8",
 ) -> Image:
     """RGB ``uint8`` image -> Image in ``encoding`` (rgb8, bgr8, rgba8 or bgra8; alpha = 255)."""
-    rgb = _check_array("rgb", rgb, 3, 3)
+    rgb = check_image_array("rgb", rgb, 3, 3)
     if rgb.dtype != np.uint8:
         raise ConversionTypeError("rgb", "dtype uint8", rgb.dtype)
     if encoding not in RGB_WRITE_ENCODINGS:
@@ -212,7 +213,7 @@ def msg_from_depth_mm(
     frame_id: str,
 ) -> Image:
     """Millimetre depth -> ``16UC1`` Image (little-endian)."""
-    depth_u16 = _check_array("depth_u16", depth_u16, 2)
+    depth_u16 = check_image_array("depth_u16", depth_u16, 2)
     if depth_u16.dtype != np.uint16:
         raise ConversionTypeError("depth_u16", "dtype uint16", depth_u16.dtype)
     return _image_msg(depth_u16.astype("<u2")[:, :, None], "16UC1", stamp, frame_id)
@@ -224,7 +225,7 @@ def msg_from_depth_m(
     frame_id: str,
 ) -> Image:
     """Metric depth (any float dtype, written as float32) -> ``32FC1`` Image (little-endian)."""
-    depth_f32 = _check_array("depth_f32", depth_f32, 2)
+    depth_f32 = check_image_array("depth_f32", depth_f32, 2)
     if not np.issubdtype(depth_f32.dtype, np.floating):
         raise ConversionTypeError("depth_f32", "a floating dtype", depth_f32.dtype)
     return _image_msg(depth_f32.astype("<f4")[:, :, None], "32FC1", stamp, frame_id)
