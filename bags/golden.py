@@ -20,7 +20,6 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -126,7 +125,7 @@ def recorded_outputs(bag: Path) -> dict[int, dict[str, np.ndarray]]:
 
 def voxel_set(cloud: dict[str, np.ndarray], voxel_m: float = 0.08) -> set[tuple[int, int, int, int]]:
     keys = np.floor(cloud["xyz"] / voxel_m + 0.5).astype(np.int64)
-    return {(int(a), int(b), int(c), int(l)) for (a, b, c), l in zip(keys.tolist(), cloud["label"].tolist())}
+    return {(int(a), int(b), int(c), int(lab)) for (a, b, c), lab in zip(keys.tolist(), cloud["label"].tolist(), strict=True)}
 
 
 def compare(recorded: dict[int, dict], replayed: dict[int, dict]) -> list[str]:

@@ -263,7 +263,7 @@ def _depth_presence(refs: list[_FrameRef], where: Path) -> bool:
     if not any(have):
         return False
     if not all(have):
-        missing = [str(r.depth_path) for r, h in zip(refs, have) if not h]
+        missing = [str(r.depth_path) for r, h in zip(refs, have, strict=True) if not h]
         raise SourceError(
             f"{where}: {len(missing)} of {len(refs)} frames have no depth image, e.g. {missing[:3]}; "
             "expected a depth PNG for every frame or for none"

@@ -66,8 +66,8 @@ def marker_array_from_occupancy(
     markers = [_delete_all(stamp, frame_id, ns)]
     order = np.argsort(lab, kind="stable")
     classes, starts = np.unique(lab[order], return_index=True)
-    bounds = list(starts[1:]) + [len(order)]
-    for cls, start, stop in zip(classes.tolist(), starts.tolist(), bounds):
+    bounds = list(starts[1:]) + [len(order)]  # [len(order)] also when empty: zip stops at classes
+    for cls, start, stop in zip(classes.tolist(), starts.tolist(), bounds, strict=False):
         members = pts[order[start:stop]].tolist()
         color = _color(pal[cls])
         m = Marker(
@@ -142,7 +142,7 @@ def marker_array_from_gaussians(
     alpha_kept = np.clip(alpha[keep], MIN_ALPHA, 1.0)
     markers = [_delete_all(stamp, frame_id, ns)]
     for i, (p, r, d, c, a) in enumerate(
-        zip(mu[keep].tolist(), q_xyzw.tolist(), diam.tolist(), lab[keep].tolist(), alpha_kept.tolist())
+        zip(mu[keep].tolist(), q_xyzw.tolist(), diam.tolist(), lab[keep].tolist(), alpha_kept.tolist(), strict=True)
     ):
         markers.append(
             Marker(

@@ -133,7 +133,7 @@ def msg_from_occupancy(
     cloud["confidence"] = conf
     fields = [
         PointField(name=name, offset=int(dtype.fields[name][1]), datatype=dt, count=1)
-        for name, dt in zip(OCCUPANCY_FIELDS, _OCCUPANCY_DATATYPES)
+        for name, dt in zip(OCCUPANCY_FIELDS, _OCCUPANCY_DATATYPES, strict=True)
     ]
     return PointCloud2(
         header=header(stamp, frame_id),

@@ -287,7 +287,7 @@ def test_play_compressed_bag_subscriber_decodes_the_source_frames(ros, tmp_path)
         executor.remove_node(node)
         node.destroy_node()
     frames = list(open_sequence_frames(src))
-    for k, (c, d) in enumerate(zip(got[T.COLOR_IMAGE_COMPRESSED], got[T.DEPTH_IMAGE_COMPRESSED])):
+    for k, (c, d) in enumerate(zip(got[T.COLOR_IMAGE_COMPRESSED], got[T.DEPTH_IMAGE_COMPRESSED], strict=True)):
         assert c.format == "rgb8; png compressed bgr8" and d.format == "16UC1; compressedDepth png"
         np.testing.assert_array_equal(rgb_from_compressed_msg(c), frames[k].rgb)
         np.testing.assert_array_equal(depth_m_from_compressed_depth_msg(d), frames[k].depth_mm.astype(np.float32) / np.float32(1000))

@@ -121,7 +121,7 @@ def _voxels(report) -> dict[int, list]:
     for stamp in sorted(report.occupancy):
         occ = report.occupancy[stamp]
         keys = np.round(occ["centers"] / 0.08).astype(int).tolist()
-        out.append(sorted(zip(map(tuple, keys), occ["labels"].tolist())))
+        out.append(sorted(zip(map(tuple, keys), occ["labels"].tolist(), strict=True)))
     return out
 
 
