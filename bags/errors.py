@@ -6,9 +6,12 @@ read a traceback from deep inside rosbags, PIL or pickle to know which file is w
 
 from __future__ import annotations
 
+from tgsformer_core.errors import TGSFormerError
 
-class BagsError(Exception):
-    """Base class of every error raised on purpose by ``bags``."""
+
+class BagsError(TGSFormerError):
+    """Base class of every error raised on purpose by ``bags`` (under the project's base,
+    ``tgsformer_core.errors.TGSFormerError``, so it is a ``ValueError`` too)."""
 
 
 class SourceError(BagsError, ValueError):

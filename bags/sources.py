@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from bags.errors import SourceError
+from tgsformer_core.geometry.conventions import scale_intrinsics
 
 LAYOUTS = ("posed_images", "sensreader", "occscannet", "embodiedocc")
 _DIGITS = re.compile(r"^\d+$")
@@ -437,18 +438,6 @@ def read_depth_mm(path: Path) -> np.ndarray:
             raise SourceError(f"{path}: depth: expected 16-bit millimetres in [0, 65535], got [{arr.min()}, {arr.max()}]")
         return arr.astype("<u2")
     raise SourceError(f"{path}: depth: expected a 16-bit single-channel PNG in millimetres, got PIL mode {mode!r}")
-
-
-def scale_intrinsics(K: np.ndarray, from_hw: tuple[int, ...], to_hw: tuple[int, ...]) -> np.ndarray:
-    """``K: [3, 3]`` for an ``from_hw`` image rescaled to ``to_hw`` (fx, cx by W ratio; fy, cy by H).
-
-    Same convention as EmbodiedOcc's resize (no half-pixel shift).
-    """
-    sx, sy = to_hw[1] / from_hw[1], to_hw[0] / from_hw[0]
-    out = np.array(K, dtype=np.float64, copy=True)
-    out[0, :] *= sx
-    out[1, :] *= sy
-    return out
 
 
 def _read_matrix_txt(path: Path, shape: tuple[int, int] | None, what: str) -> np.ndarray:

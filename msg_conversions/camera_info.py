@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import CameraInfo
 
+from tgsformer_core.geometry.conventions import scale_intrinsics as _scale_intrinsics
+
 from msg_conversions._fields import field_of, float_array, int_field, str_field
 from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header
@@ -109,8 +111,7 @@ def scale_intrinsics(
     K = validate_K(K)
     H0, W0 = _check_hw(from_hw, "from_hw")
     H1, W1 = _check_hw(to_hw, "to_hw")
-    S = np.diag([W1 / W0, H1 / H0, 1.0])
-    return S @ K
+    return _scale_intrinsics(K, (H0, W0), (H1, W1))
 
 
 def msg_from_intrinsics(

@@ -1,6 +1,6 @@
 """The exceptions of ``msg_conversions``: one base class, one subclass for wrong types.
 
-``ConversionError`` (a ``ValueError``) is what every conversion raises on purpose: callers catch
+``ConversionError`` (a ``ValueError``, under the project's base ``tgsformer_core.errors.TGSFormerError``) is what every conversion raises on purpose: callers catch
 it to drop one bad message and go on. ``ConversionTypeError`` subclasses both it and
 ``TypeError``, for inputs of the wrong type (not a message with the expected fields, an array
 where a list of bytes was expected, a ``str`` stamp ...), so ``except TypeError`` and
@@ -11,8 +11,10 @@ keeps the cause (``err.__cause__``).
 
 from __future__ import annotations
 
+from tgsformer_core.errors import TGSFormerError
 
-class ConversionError(ValueError):
+
+class ConversionError(TGSFormerError):
     """A message (or array) could not be converted.
 
     Every instance names the offending ``field`` (a message field such as ``"step"`` or an

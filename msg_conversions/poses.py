@@ -1,8 +1,9 @@
-"""Pose messages <-> ``4x4`` homogeneous transforms, and the ONE place quaternion order changes.
+"""Pose messages <-> ``4x4`` homogeneous transforms; where ROS quaternions enter and leave the project.
 
 ROS messages store quaternions as ``(x, y, z, w)``; tgsformer_core (``GaussianSet.rotations``) uses
 ``(w, x, y, z)``. Only ``quat_wxyz_from_ros`` / ``ros_quat_from_wxyz`` (and ``quat_msg_from_wxyz``,
-which calls the latter) reorder components; every other function here and in the other modules
+which calls the latter) reorder components on the ROS side, through the project's one reordering
+(``tgsformer_core.geometry.conventions``); every other function here and in the other modules
 goes through them.
 
 ``T_parent_child`` maps points in the child frame to the parent frame: a ``PoseStamped`` of the
@@ -31,6 +32,8 @@ from geometry_msgs.msg import (
     Vector3,
 )
 from nav_msgs.msg import Odometry
+
+from tgsformer_core.geometry.conventions import wxyz_from_xyzw, xyzw_from_wxyz
 
 from msg_conversions._fields import field_of, float_array, str_field
 from msg_conversions.errors import ConversionError, ConversionTypeError
@@ -78,7 +81,7 @@ def quat_wxyz_from_ros(q: Any) -> np.ndarray:
     arr = float_array(q, "q_xyzw")
     if arr.ndim == 0 or arr.shape[-1] != 4:
         raise ConversionError("q_xyzw", "shape [..., 4] (x, y, z, w)", list(arr.shape))
-    return arr[..., [3, 0, 1, 2]].copy()
+    return wxyz_from_xyzw(arr)
 
 
 def ros_quat_from_wxyz(q_wxyz: Any) -> np.ndarray:
@@ -86,7 +89,7 @@ def ros_quat_from_wxyz(q_wxyz: Any) -> np.ndarray:
     arr = float_array(q_wxyz, "q_wxyz")
     if arr.ndim == 0 or arr.shape[-1] != 4:
         raise ConversionError("q_wxyz", "shape [..., 4] (w, x, y, z)", list(arr.shape))
-    return arr[..., [1, 2, 3, 0]].copy()
+    return xyzw_from_wxyz(arr)
 
 
 def quat_msg_from_wxyz(q_wxyz: Any) -> Quaternion:

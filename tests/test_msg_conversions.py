@@ -316,8 +316,11 @@ def test_msg_conversions_imports_no_model_and_no_node_machinery() -> None:
         "import sys\n"
         "import msg_conversions.images, msg_conversions.camera_info, msg_conversions.poses\n"
         "import msg_conversions.pointcloud, msg_conversions.markers, msg_conversions.clock\n"
+        "import msg_conversions.compressed\n"
+        # the light core modules (constants, the one quaternion / intrinsics convention) only
+        "light = {'tgsformer_core', 'tgsformer_core.classes', 'tgsformer_core.geometry', 'tgsformer_core.geometry.conventions', 'tgsformer_core.errors'}\n"
         "bad = [m for m in sys.modules if m in ('torch', 'rclpy.node')\n"
-        "       or (m.startswith('tgsformer_core.') and m != 'tgsformer_core.classes')]\n"
+        "       or (m.startswith('tgsformer_core.') and m not in light)]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

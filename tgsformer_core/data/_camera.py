@@ -9,6 +9,8 @@ loaders use in their ``vox2pix``).
 from __future__ import annotations
 
 import numpy as np
+
+from tgsformer_core.geometry.conventions import scale_intrinsics  # noqa: F401  (re-exported for the loaders)
 import torch
 from torch import Tensor
 
@@ -26,22 +28,6 @@ def default_intrinsics(image_hw: tuple[int, int], fx_640: float = SCANNET_FX_640
         raise InputError(f"image_hw: expected two positive ints, got {image_hw!r}")
     f = fx_640 * W / 640.0
     return np.array([[f, 0.0, W / 2.0], [0.0, f, H / 2.0], [0.0, 0.0, 1.0]])
-
-
-def scale_intrinsics(K: Tensor, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> Tensor:
-    """``K: [3, 3]`` for an ``src_hw`` image -> ``[3, 3]`` for the same view resized to ``dst_hw``.
-
-    Scales ``fx, cx`` by ``W_dst / W_src`` and ``fy, cy`` by ``H_dst / H_src``, as ISO and
-    EmbodiedOcc do when they resize ScanNet's 1296x968 images to 640x480.
-    """
-    sx = dst_hw[1] / src_hw[1]
-    sy = dst_hw[0] / src_hw[0]
-    out = K.clone()
-    out[0, 0] *= sx
-    out[0, 2] *= sx
-    out[1, 1] *= sy
-    out[1, 2] *= sy
-    return out
 
 
 def look_rotation(yaw_rad: float, pitch_down_rad: float, roll_rad: float = 0.0) -> np.ndarray:

@@ -3,10 +3,26 @@ confidence and confidence-aware voxel fusion (CAVF). Pure tensor functions; no s
 
 Brute-force references of every fast op live in :mod:`._torch_impl` (tests compare the two)."""
 
-from tgsformer_core.geometry.cavf import voxel_fusion
-from tgsformer_core.geometry.confidence import primitive_confidence
-from tgsformer_core.geometry.gaussians import GaussianSet
-from tgsformer_core.geometry.grid import VoxelGrid
-from tgsformer_core.geometry.splat import splat_to_grid
+from __future__ import annotations
 
-__all__ = ["GaussianSet", "VoxelGrid", "primitive_confidence", "splat_to_grid", "voxel_fusion"]
+import importlib
+from typing import Any
+
+# resolved on first access (PEP 562): the light ``conventions`` module must not import torch
+_PUBLIC = {
+    "GaussianSet": "tgsformer_core.geometry.gaussians",
+    "VoxelGrid": "tgsformer_core.geometry.grid",
+    "primitive_confidence": "tgsformer_core.geometry.confidence",
+    "splat_to_grid": "tgsformer_core.geometry.splat",
+    "voxel_fusion": "tgsformer_core.geometry.cavf",
+}
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module 'tgsformer_core.geometry' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -9,6 +9,7 @@ import numpy as np
 
 from tgsformer_core.classes import EMPTY, IGNORE_INDEX, N_CLASSES
 from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.conventions import xyzw_from_wxyz
 from tgsformer_core.geometry.grid import VoxelGrid
 
 
@@ -56,8 +57,8 @@ def _label_array(name: str, x: Any, n: int, allowed_max: int = N_CLASSES - 1) ->
 
 
 def _xyzw_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
-    """``[N, 4]`` wxyz (our convention) -> ``[N, 4]`` xyzw (rerun's). The only place we convert."""
-    return np.ascontiguousarray(q_wxyz[:, [1, 2, 3, 0]])
+    """``[N, 4]`` wxyz (our convention) -> ``[N, 4]`` xyzw (rerun's)."""
+    return xyzw_from_wxyz(q_wxyz)
 
 
 def subsample_indices(n: int, cap: int, seed: int = 0) -> np.ndarray | None:
