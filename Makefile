@@ -1,19 +1,30 @@
 # Two commands for newcomers: `make demo` and `make test`. Both build .venv from nothing first.
+# `make venv TORCH=cpu|cuda|auto` picks the torch build (auto: CUDA when an NVIDIA driver is present).
 PYTHON ?= python3
 VENV   ?= .venv
+TORCH  ?= auto
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+TF2    := tgsformer_ros/interfaces/tf2_msgs
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv torch demo test bench lint check-lock clean
 
 venv: $(STAMP)
 
-$(STAMP): requirements.lock setup.py
+$(STAMP): requirements.lock setup.py tgsformer_ros/venv_torch.py tgsformer_ros/interfaces/build_tf2_msgs.py $(TF2)/CMakeLists.txt $(TF2)/package.xml $(wildcard $(TF2)/msg/*.msg)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH)
 	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH) --check
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(PY) tgsformer_ros/interfaces/build_tf2_msgs.py
 	@touch $(STAMP)
+
+# switch the torch build of an existing venv: make torch TORCH=cuda
+torch:
+	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH)
+	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH) --check
 
 demo: venv
 	$(PY) -m tgsformer_ros.cli demo
@@ -23,6 +34,10 @@ test: venv
 
 bench: venv
 	$(PY) benchmarks/bench_geometry.py
+
+# every pin of the lock has a wheel on PyPI for Python 3.12 (x86_64 and aarch64)
+check-lock: venv
+	$(PY) .ci/check_lock.py --python-version 3.12 --arch x86_64 --arch aarch64
 
 clean:
 	rm -rf $(VENV) build *.egg-info

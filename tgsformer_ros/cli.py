@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("tgsformer_core.train", "train stage 1 (monocular) or stage 2 (embodied); torchrun-ready"),
     "eval": ("tgsformer_core.evaluate", "evaluate with the local and embodied protocols; torchrun-ready"),
     "bench": ("tgsformer_ros.bench", "run the benchmark scripts and print their tables"),
+    "doctor": ("tgsformer_ros.doctor", "print Python, torch build / device, rclpy distro / RMW, tf2_msgs, DDS set-up (--json)"),
 }
 
 
