@@ -1,0 +1,58 @@
+"""`tgsformer doctor`: the facts a bug report needs, as text and as JSON, from a real process."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import json
+import os
+import platform
+import subprocess
+import sys
+
+import torch
+
+
+def run_doctor(tmp_path, *args: str, **env: str) -> subprocess.CompletedProcess:
+    full = {k: v for k, v in os.environ.items() if k not in ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DISTRO")}
+    full.update(env)
+    return subprocess.run([sys.executable, "-m", "tgsformer_ros.cli", "doctor", *args], env=full, cwd=tmp_path,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120)
+
+
+def test_doctor_json_reports_this_installation(tmp_path):
+    profile = tmp_path / "fastdds.xml"
+    profile.write_text("<profiles/>")
+    proc = run_doctor(tmp_path, "--json", FASTRTPS_DEFAULT_PROFILES_FILE=str(profile), ROS_DOMAIN_ID="17", RMW_IMPLEMENTATION="rmw_fastrtps_cpp")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert r["python"]["version"] == platform.python_version() and r["python"]["machine"] == platform.machine()
+    assert r["torch"]["version"] == torch.__version__
+    assert r["torch"]["build"] == (f"cuda {torch.version.cuda}" if torch.version.cuda else "cpu")
+    assert r["torch"]["cuda_available"] == torch.cuda.is_available()
+    assert len(r["torch"]["devices"]) == (torch.cuda.device_count() if torch.cuda.is_available() else 0)
+    assert r["rclpy"]["installed"] and r["rclpy"]["rmw_implementation"] == "rmw_fastrtps_cpp"
+    try:  # the venv's wheel says its distro in its name
+        assert r["rclpy"]["version"] == md.version("ros-rclpy")
+        expected = next(d.metadata["Name"].split("-")[1] for d in md.distributions()
+                        if (d.metadata["Name"] or "").startswith("ros-") and d.metadata["Name"].endswith("-rclpy") and d.metadata["Name"].count("-") == 2)
+        assert r["rclpy"]["distro"] == expected
+    except (md.PackageNotFoundError, StopIteration):  # a system install
+        assert r["rclpy"]["distro"]
+    assert r["tf2"]["tf2_msgs"] is True and r["tf2"]["tf2_msgs_location"].endswith("tf2_msgs")
+    dds = r["dds"]
+    assert dds["profile_in_use"] == str(profile)
+    assert dds["profiles"] == [{"from": "FASTRTPS_DEFAULT_PROFILES_FILE", "path": str(profile), "exists": True}]
+    assert dds["env"]["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp" and dds["domain_id"] == 17
+    assert r["problems"] == []
+
+
+def test_doctor_text_names_problems(tmp_path):
+    missing = tmp_path / "nope.xml"
+    proc = run_doctor(tmp_path, FASTDDS_DEFAULT_PROFILES_FILE=str(missing), ROS_DOMAIN_ID="300")
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert f"torch       {torch.__version__} build=" in out
+    assert "rmw=rmw_fastrtps_cpp" in out and "tf2_msgs    yes" in out
+    assert "dds profile none (Fast DDS defaults)" in out
+    assert f"FASTDDS_DEFAULT_PROFILES_FILE={missing} does not exist" in out
+    assert "ROS_DOMAIN_ID=300 is not a domain id" in out
