@@ -113,3 +113,36 @@ def test_tfmessage_crosses_processes_with_the_jazzy_type_hash():
     assert len(infos) == 1, f"expected the one publisher process on {TOPIC}, found {len(infos)}"
     assert infos[0].topic_type == "tf2_msgs/msg/TFMessage"
     assert str(infos[0].topic_type_hash) == TFMESSAGE_HASH
+
+
+def _build_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "tgsformer_ros" / "interfaces" / "build_tf2_msgs.py"
+    spec = importlib.util.spec_from_file_location("build_tf2_msgs", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return path, mod
+
+
+def test_build_script_names_the_missing_tools(tmp_path, monkeypatch):
+    _, mod = _build_script()
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    fake = bindir / "cmake"
+    fake.write_text("#!/bin/sh\necho 'cmake version 3.25.1'\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", str(bindir))
+    for k in ("CC", "CXX"):
+        monkeypatch.delenv(k, raising=False)
+    with pytest.raises(mod.BuildError, match=r"missing: ninja, C compiler, C\+\+ compiler") as err:
+        mod.check_tools(tmp_path / "venv")
+    assert "apt install cmake ninja-build g++" in str(err.value)
+
+
+def test_build_script_skips_when_tf2_msgs_imports():
+    path, _ = _build_script()
+    proc = subprocess.run([sys.executable, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "already importable" in proc.stdout and "nothing to build" in proc.stdout

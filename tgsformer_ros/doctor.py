@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 # rclpy major version -> ROS 2 distribution, for an rclpy that does not say (no ROS_DISTRO, no
-# ros-<distro>-rclpy wheel): humble 3.x, jazzy 7.x, kilted 9.x, rolling 10.x.
-RCLPY_MAJOR_TO_DISTRO = {3: "humble", 7: "jazzy", 9: "kilted", 10: "rolling"}
+# ros-<distro>-rclpy wheel): humble 3.x, jazzy 7.x, kilted 9.x; anything else is reported as unknown.
+RCLPY_MAJOR_TO_DISTRO = {3: "humble", 7: "jazzy", 9: "kilted"}
 DDS_ENV = (
     "RMW_IMPLEMENTATION",
     "ROS_DOMAIN_ID",
