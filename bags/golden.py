@@ -33,8 +33,10 @@ REMAPS = {"image": T.COLOR_IMAGE, "depth": T.DEPTH_IMAGE, "camera_info": T.COLOR
 
 
 def start_mapper(log_path: Path, extra: list[str] | None = None) -> subprocess.Popen:
-    """The node in its own process with the golden settings (1 torch thread: reproducible floats)."""
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", "queue_size:=16", "-p", "stale_after_s:=100.0", "-p", "sensor_qos:=reliable"]
+    """The node in its own process with the golden settings (1 torch thread: reproducible floats;
+    ``frame_policy:=all``: every frame is mapped in order even when the worker is slower than
+    the replay, as the recording needs)."""
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", "queue_size:=16", "-p", "stale_after_s:=100.0", "-p", "sensor_qos:=reliable", "-p", "frame_policy:=all"]
     for k, v in REMAPS.items():
         cmd += ["-r", f"{k}:={v}"]
     env = dict(os.environ, OMP_NUM_THREADS="1")

@@ -1,9 +1,11 @@
 """``tgsformer run``: the mapper pipeline straight from a bag, without DDS.
 
-Reads the bag in log-time order, pairs each colour image with its depth (same stamp within
-``slop``), camera_info and pose (SE(3) interpolation, as the node does), and feeds every frame
-to the same :class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs, with no drops: the
-result is deterministic and is what the node publishes when it keeps up. When the bag was
+Reads the bag in log-time order and pairs each colour image with its depth, camera_info and
+pose (SE(3) interpolation) through the node's own :class:`~tgsformer_core.runtime.frame_sync.FrameSync`
+(the bag's log time as its clock, every frame in order: ``policy="all"``), then feeds every
+frame to the same :class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs: the
+result is deterministic and is what the node publishes when it keeps up, and what cannot be
+paired is counted under the node's names (``dropped_no_pose``, ...). When the bag was
 converted from a dataset with ground truth (``/tgsformer/meta``), the final map is scored with
 the embodied protocol (global grid, voxels observed at least once).
 """
@@ -16,12 +18,15 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
 from bags import topics as T
 from bags.errors import BagError
+
+if TYPE_CHECKING:
+    from tgsformer_core.runtime.frame_sync import FrameSyncConfig
 
 
 @dataclass
@@ -35,6 +40,8 @@ class RunReport:
     memory_primitives: list[int] = field(default_factory=list)
     memory_bytes: list[int] = field(default_factory=list)
     metrics: dict[str, Any] | None = None
+    time_jump_resets: int = 0
+    """Map resets because the stamps jumped back (a looped bag), as the node does."""
     occupancy: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     """stamp_ns -> ``{centers, labels, confidences}`` of each frame's local occupancy."""
 
@@ -49,6 +56,8 @@ class RunReport:
             "final_memory_mb": round((self.memory_bytes[-1] if self.memory_bytes else 0) / 2**20, 3),
             "primitives_per_frame": round(float(np.mean(self.primitives_per_frame)), 1) if self.primitives_per_frame else 0.0,
         }
+        if self.time_jump_resets:
+            out["time_jump_resets"] = self.time_jump_resets
         if self.metrics is not None:
             out["iou"] = round(100 * self.metrics["iou"], 2)
             out["miou"] = round(100 * self.metrics["miou"], 2)
@@ -64,6 +73,16 @@ class BagFrame:
     K: np.ndarray
     T_world_cam: np.ndarray
     depth_m: np.ndarray | None
+    reset_map: bool = False
+    """The stamp jumped back by more than ``time_jump_back_s`` (a looped bag): reset the map first."""
+
+
+def offline_sync_config(needs_depth: bool, slop_ns: int = 20_000_000, pose_tolerance_ns: int = 100_000_000) -> "FrameSyncConfig":
+    """The node's default sync policy as ``tgsformer run`` applies it: every frame in order
+    (``policy="all"``, a queue no bag fills), the bag's log time as both clocks."""
+    from tgsformer_core.runtime.frame_sync import FrameSyncConfig
+
+    return FrameSyncConfig(policy="all", queue_size=100_000, sync_slop_s=slop_ns / 1e9, pose_tolerance_s=pose_tolerance_ns / 1e9, pose_buffer_s=3_600.0, needs_depth=needs_depth)
 
 
 def iter_bag_frames(
@@ -75,57 +94,44 @@ def iter_bag_frames(
     slop_ns: int = 20_000_000,
     pose_tolerance_ns: int = 100_000_000,
     skipped: dict[str, int] | None = None,
+    sync_config: "FrameSyncConfig | None" = None,
 ) -> Iterator[BagFrame]:
-    """Synchronised frames of ``bag`` in stamp order (every image that can be paired)."""
+    """Synchronised frames of ``bag`` in stamp order, decided by the node's
+    :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (``sync_config``, default
+    :func:`offline_sync_config`) with the bag's log time as its clock; what it drops or skips is
+    counted in ``skipped`` under the node's names (``dropped_no_pose``, ...)."""
     from msg_conversions.camera_info import intrinsics_from_msg
     from msg_conversions.errors import ConversionError
     from msg_conversions.images import depth_m_from_msg, rgb_from_msg
-    from msg_conversions.poses import T_world_cam_from_msg
+    from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
     from msg_conversions.stamps import stamp_ns_from_msg
-    from tgsformer_ros.pose_buffer import Lookup, PoseBuffer, nearest_within
+    from tgsformer_core.runtime.frame_sync import FrameSync, Kind
 
     from bags.play import open_reader
 
     skipped = {} if skipped is None else skipped
-    poses = PoseBuffer(max_age_ns=3_600 * 10**9, tolerance_ns=pose_tolerance_ns)
-    depths: dict[int, Any] = {}
-    infos: list[tuple[int, np.ndarray, tuple[int, int]]] = []
-    pending: list[tuple[int, Any]] = []
+    sync = FrameSync(sync_config or offline_sync_config(bool(depth_topic), slop_ns, pose_tolerance_ns), interpolate=interpolate_pose)
 
     def skip(kind: str) -> None:
         skipped[kind] = skipped.get(kind, 0) + 1
 
-    def ready(final: bool, now_ns: int) -> Iterator[BagFrame]:
-        while pending and (final or pending[0][0] <= now_ns - pose_tolerance_ns):
-            stamp, msg = pending.pop(0)
-            if not infos:
-                skip("no_camera_info")
-                continue
-            _, K, hw = min(infos, key=lambda it: abs(it[0] - stamp))
-            depth = None
-            if depth_topic:
-                near = [s for s in depths if abs(s - stamp) <= slop_ns]
-                if not near:
-                    skip("no_depth")
-                    continue
-                depth = depths.pop(min(near, key=lambda s: abs(s - stamp)))
-            res = poses.lookup(stamp)
-            Tw = res.T_world_cam if res.status is Lookup.OK else (nearest_within(poses, stamp) if res.status is Lookup.RETRY else None)
-            if Tw is None:
-                skip("no_pose")
-                continue
+    def ready(now_ns: int, final: bool) -> Iterator[BagFrame]:
+        while True:  # until the head waits (or, when final, the queue is empty)
+            decisions = sync.poll(now_ns, now_ns, final=final)
+            for d in decisions:
+                if d.kind in (Kind.DROP, Kind.SKIP):
+                    skip(d.reason.value)
+            if not decisions or decisions[-1].kind is not Kind.READY:
+                return
+            fr = decisions[-1].frame
             try:
-                rgb = rgb_from_msg(msg)
-                dm = depth_m_from_msg(depth) if depth is not None else None
+                rgb = rgb_from_msg(fr.image)
+                dm = depth_m_from_msg(fr.depth) if fr.depth is not None else None
             except ConversionError:
-                skip("bad_image")
+                skip("bad_image_data")
                 continue
-            if rgb.shape[:2] != tuple(hw):
-                skip("size_mismatch")
-                continue
-            for s in [s for s in depths if s < stamp - 10 * slop_ns]:
-                del depths[s]
-            yield BagFrame(stamp, rgb, K, Tw, dm)
+            sync.mapped(fr)
+            yield BagFrame(fr.stamp_ns, rgb, fr.K, fr.T_world_cam, dm, reset_map=fr.reset_map)
 
     with open_reader(bag) as reader:
         wanted = {image_topic, info_topic, pose_topic} | ({depth_topic} if depth_topic else set())
@@ -138,25 +144,24 @@ def iter_bag_frames(
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == image_topic:
-                pending.append((stamp_ns_from_msg(msg.header.stamp), msg))
-                pending.sort(key=lambda p: p[0])
+                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), t_ns):
+                    skip(d.reason.value)
             elif conn.topic == depth_topic:
-                depths[stamp_ns_from_msg(msg.header.stamp)] = msg
+                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width))
             elif conn.topic == info_topic:
                 try:
                     K, hw = intrinsics_from_msg(msg)
-                    infos.append((stamp_ns_from_msg(msg.header.stamp), K, hw))
-                    del infos[:-32]
+                    sync.add_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw)
                 except ConversionError:
                     skip("bad_camera_info")
             elif conn.topic == pose_topic:
                 try:
                     Tw, stamp, _, _ = T_world_cam_from_msg(msg)
-                    poses.add(stamp, Tw)
+                    sync.add_pose(stamp, Tw)
                 except ConversionError:
                     skip("bad_pose")
-            yield from ready(False, t_ns)
-        yield from ready(True, t_ns)
+            yield from ready(t_ns, False)
+        yield from ready(t_ns, True)
 
 
 def load_ground_truth(meta: dict[str, Any] | None):
@@ -202,6 +207,9 @@ def run_bag(
     for fr in iter_bag_frames(bag, skipped=report.skipped, **topic_kw):
         if max_frames is not None and report.frames >= max_frames:
             break
+        if fr.reset_map:
+            pipeline.reset()
+            report.time_jump_resets += 1
         t0 = time.perf_counter()
         frame = pipeline.make_frame(fr.rgb, fr.K, fr.T_world_cam, fr.depth_m, fr.stamp_ns)
         res = pipeline.process(frame)

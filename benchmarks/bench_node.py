@@ -58,7 +58,7 @@ def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_
         player.play()
         get = lambda k: float(vals.get(k, 0))  # noqa: E731
         t1 = time.monotonic()
-        while get("frames_processed") + get("frames_dropped") < frames and time.monotonic() - t1 < 60:
+        while get("frames_processed") + get("frames_dropped") + get("frames_skipped") < frames and time.monotonic() - t1 < 60:
             time.sleep(0.1)
         time.sleep(0.6)
         return {

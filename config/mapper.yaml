@@ -14,36 +14,50 @@ mapper:
     pose_type: PoseStamped
     # QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable  (read-only: restart to change)
     sensor_qos: sensor_data
-    # bounded input queue of images waiting for the worker (oldest dropped)  (read-only: restart to change)
+    # bounded input queue of images waiting for the worker (oldest dropped)  (range [1, 1000]; read-only: restart to change)
     queue_size: 4
-    # process at most this many frames per second (0 = as fast as the worker goes); extra frames are dropped
+    # which waiting frame the worker maps: newest (the newest ready one; older ones are skipped_superseded, latency never grows with the queue) or all (every frame in arrival order, as tgsformer run)
+    frame_policy: newest
+    # map at most this many frames per second (0 = as fast as the worker goes); frames in between are skipped_rate  (range [0, 1000])
     max_rate_hz: 0.0
-    # drop an image when it is older than the newest image by more than this
+    # map a frame only when the camera moved at least this far since the last mapped frame, or turned keyframe_min_rotation_deg (both 0 = every frame); others are skipped_keyframe  (range [0, 100])
+    keyframe_min_translation_m: 0.0
+    # see keyframe_min_translation_m (0 = rotation is no criterion)  (range [0, 180])
+    keyframe_min_rotation_deg: 0.0
+    # drop an image whose stamp is older than the node's clock (sim or wall time) by more than this  (range [0.001, 86400])
     stale_after_s: 2.0
-    # max distance to a pose (or half the gap between bracketing poses) for a lookup
+    # drop an image whose stamp is ahead of the node's clock by more than this (dropped_future)  (range [0, 86400])
+    max_future_s: 1.0
+    # max distance to a pose (or half the gap between bracketing poses) for a lookup  (range [0.0001, 60])
     pose_tolerance_s: 0.1
-    # how long an image waits for its pose / depth / camera_info before it is dropped
+    # how long an image waits for its pose / depth / camera_info before it is dropped  (range [0.001, 60])
     pose_wait_s: 0.5
-    # how much pose history is kept
+    # how much pose history is kept  (range [0.1, 3600])
     pose_buffer_s: 10.0
-    # max stamp difference between image, depth and camera_info of one frame
+    # max stamp difference between image, depth and camera_info of one frame  (range [0, 10])
     sync_slop_s: 0.02
-    # an image stamp this much older than the last processed one resets the map (a looped bag)
+    # an image stamp this much older than the last processed one resets the map (a looped bag)  (range [0.001, 86400])
     time_jump_back_s: 1.0
-    # occupied voxels whose class probability is below this are not published
+    # occupied voxels whose class probability is below this are not published  (range [0, 1])
     min_confidence: 0.0
     # global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)
     output_mode: splat
-    # period of ~/map and ~/map_markers (latched); 0 disables
+    # period of ~/map and ~/map_markers (latched); 0 disables  (range [0, 3600])
     map_publish_period_s: 2.0
     # publish ~/map_markers (MarkerArray of per-class CUBE_LISTs)
     publish_markers: true
-    # publish ~/gaussians (MarkerArray of ellipsoids of the current frame)
+    # publish ~/gaussians (MarkerArray of ellipsoids of the current frame); may be switched at run time
     publish_gaussians: false
     # topic of the DiagnosticArray  (read-only: restart to change)
     diagnostics_topic: /diagnostics
-    # period of the diagnostics  (read-only: restart to change)
+    # period of the diagnostics  (range [0.01, 3600]; read-only: restart to change)
     diagnostics_period_s: 1.0
+    # the diagnostics level (OK / WARN / ERROR) is judged over drops and errors of this last window  (range [0.1, 86400])
+    diagnostics_window_s: 10.0
+    # diagnostics report STALE when no image arrived for this long  (range [0.1, 86400])
+    input_timeout_s: 5.0
+    # each kind of problem is logged at its first occurrence, then at most once per this period (with the count)  (range [0, 86400])
+    log_period_s: 10.0
     # file the ~/save_map service writes (and load_map_on_start reads)
     map_path: ''
     # load map_path at start when it exists  (read-only: restart to change)

@@ -53,10 +53,11 @@ def scene(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def mapper(scene, domain):
-    """The node in its own process (1 torch thread so its float results match the offline run)."""
+    """The node in its own process (1 torch thread so its float results match the offline run;
+    ``frame_policy:=all`` so a slow worker maps every frame, as the offline run does)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", ROS_DOMAIN_ID=domain)
     cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", "__node:=e2e_mapper",
-           "-p", f"checkpoint:={scene['ckpt']}", "-p", "use_sim_time:=true", "-p", "queue_size:=16", "-p", "stale_after_s:=100.0", "-p", "sensor_qos:=reliable",
+           "-p", f"checkpoint:={scene['ckpt']}", "-p", "use_sim_time:=true", "-p", "queue_size:=16", "-p", "stale_after_s:=100.0", "-p", "sensor_qos:=reliable", "-p", "frame_policy:=all",
            "-p", f"map_path:={scene['root'] / 'saved_map.safetensors'}", "-p", "map_publish_period_s:=0.5", "-p", "diagnostics_period_s:=0.3"]  # fmt: skip
     for k, v in REMAP.items():
         cmd += ["-r", f"{k}:={v}"]
@@ -207,11 +208,20 @@ def publish_frame(pubs, stamp_ns, rgb, depth_mm, K, T, encoding="rgb8", info_hw=
 
 def test_bad_input_keeps_node_up_and_map_intact(scene, played, mapper, ros):
     from geometry_msgs.msg import PoseStamped
+    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import CameraInfo, Image
 
     from bags.run import iter_bag_frames
+    from msg_conversions.stamps import stamp_from_ns
 
     node, _ = ros
+    # the node runs on sim time and judges staleness against it: move /clock with the stamps
+    clock_pub = node.create_publisher(Clock, "/clock", 10)
+
+    def set_clock(ns: int) -> None:
+        clock_pub.publish(Clock(clock=stamp_from_ns(ns)))
+        time.sleep(0.3)
+
     diag = played["diag"]
     pubs = {
         "image": node.create_publisher(Image, "/e2e/image", 10),
@@ -223,6 +233,7 @@ def test_bad_input_keeps_node_up_and_map_intact(scene, played, mapper, ros):
     fr = next(iter_bag_frames(scene["bag"]))
     depth_mm = np.round(np.nan_to_num(fr.depth_m) * 1000).astype(np.uint16)
     base = 2_000_000_000_000_000_000  # far after the bag: no time jump
+    set_clock(base)
     # a good frame first, so the map holds something to protect
     publish_frame(pubs, base, fr.rgb, depth_mm, fr.K, fr.T_world_cam)
     assert wait_for(lambda: diag.get("memory_primitives") > 0, 30, mapper), diag.values
@@ -252,7 +263,8 @@ def test_bad_input_keeps_node_up_and_map_intact(scene, played, mapper, ros):
     # the size-mismatch frame must not have been integrated; nothing else was processed
     assert diag.get("frames_processed") == processed
     assert diag.get("memory_primitives") == before
-    # 5. time going backwards resets the map and says so
+    # 5. time going backwards (the clock too, as in a looped bag) resets the map and says so
+    set_clock(base - 50 * 10**9)
     publish_frame(pubs, base - 50 * 10**9, fr.rgb, depth_mm, fr.K, fr.T_world_cam)
     assert wait_for(lambda: diag.get("time_jump_resets") >= 1, 30, mapper), diag.values
     assert wait_for(lambda: diag.get("frames_processed") == processed + 1, 30, mapper)

@@ -60,7 +60,7 @@ def test_every_field_has_help_and_valid_default():
 
 @pytest.mark.parametrize(
     "name,value,reason",
-    [("pose_type", "Pose", "must be one of"), ("queue_size", 0, ">= 1"), ("min_confidence", 2.0, r"\[0, 1\]"), ("max_rate_hz", "fast", "expected float"), ("bogus", 1, "unknown")],
+    [("pose_type", "Pose", "must be one of"), ("queue_size", 0, r"integer in \[1, 1000\]"), ("min_confidence", 2.0, r"\[0, 1\]"), ("max_rate_hz", "fast", "expected float"), ("bogus", 1, "unknown")],
 )
 def test_invalid_values_have_reasons(name, value, reason):
     import re

@@ -154,7 +154,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
         play_thread.start()
         last_change, last = time.monotonic(), -1.0
         while True:
-            done = watcher.get("frames_processed") + watcher.get("frames_dropped")
+            done = watcher.get("frames_processed") + watcher.get("frames_dropped") + watcher.get("frames_skipped")
             if bar is not None:
                 bar.n = int(watcher.get("frames_processed"))
                 bar.refresh()
@@ -189,6 +189,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
             "frames": frames,
             "frames_processed": int(watcher.get("frames_processed")),
             "frames_dropped": int(watcher.get("frames_dropped")),
+            "frames_skipped": int(watcher.get("frames_skipped")),
             "latency_p50_ms": watcher.get("latency_p50_ms"),
             "latency_p95_ms": watcher.get("latency_p95_ms"),
             "worker_p50_ms": watcher.get("worker_p50_ms"),
@@ -214,7 +215,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     print("[5/5] done\n")
     print(format_table(scored["metrics"], "demo room, embodied protocol (the node's saved map vs ground truth)"))
     print(
-        f"\nframes processed {result['frames_processed']} / {frames}, dropped {result['frames_dropped']}; "
+        f"\nframes processed {result['frames_processed']} / {frames}, dropped {result['frames_dropped']}, skipped by policy {result['frames_skipped']}; "
         f"latency p50 {result['latency_p50_ms']:.0f} ms, p95 {result['latency_p95_ms']:.0f} ms (receive -> publish); "
         f"memory {result['memory_primitives']} Gaussians ({result['memory_mb']:.2f} MiB); {result['seconds']:.0f} s end to end"
     )

@@ -10,10 +10,12 @@ frame's local grid, occupied voxels), ``~/map`` and ``~/map_markers`` (latched: 
 transient_local, every ``map_publish_period_s``), ``~/gaussians`` (optional), diagnostics.
 Services: ``~/reset`` and ``~/save_map`` (std_srvs/Trigger).
 
-Threading: subscription callbacks only validate and queue (bounded, oldest dropped); one worker
-thread runs the model. An image whose pose / depth / camera_info has not arrived yet waits
-("retry later") up to ``pose_wait_s``; stale, over-rate or unmatched images are dropped; every
-outcome is counted and each kind of problem is logged once.
+Structure (as isaac_ros_nvblox's node): subscription callbacks only validate cheaply and queue
+into one :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (the same policy ``tgsformer run``
+uses); one :class:`~tgsformer_ros.worker.Worker` thread polls it and maps what is ready; a
+watchdog timer restarts the worker should it die; :class:`~tgsformer_ros.diagnostics.Health`
+holds every counter under one lock; :class:`~tgsformer_ros.map_store.MapStore` saves and loads.
+Parameters are validated in the on-set callback and applied in the post-set callback.
 
 Run: ``ros2 run tgsformer_ros mapper --ros-args -r image:=/camera/color/image_raw ...`` or
 ``python -m tgsformer_ros.mapper --ros-args ...``.
@@ -21,22 +23,22 @@ Run: ``ros2 run tgsformer_ros mapper --ros-args -r image:=/camera/color/image_ra
 
 from __future__ import annotations
 
-import collections
 import dataclasses
+import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
@@ -47,11 +49,14 @@ from msg_conversions.errors import ConversionError
 from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, rgb_from_msg
 from msg_conversions.markers import marker_array_from_gaussians, marker_array_from_occupancy
 from msg_conversions.pointcloud import msg_from_occupancy
-from msg_conversions.poses import T_world_cam_from_msg
-from msg_conversions.stamps import stamp_ns_from_msg, stamp_from_ns
+from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
+from msg_conversions.stamps import stamp_from_ns, stamp_ns_from_msg
+from tgsformer_core.runtime.frame_sync import FrameSync, Kind, Reason, SyncedFrame
 
-from .params import MapperConfig, check_value
-from .pose_buffer import Lookup, PoseBuffer, nearest_within
+from .diagnostics import Health, ProblemLog, diagnostic_array
+from .map_store import MapStore
+from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field
+from .worker import Worker
 
 POSE_MSG_TYPES = {
     "PoseStamped": PoseStamped,
@@ -59,381 +64,340 @@ POSE_MSG_TYPES = {
     "Odometry": Odometry,
     "TransformStamped": TransformStamped,
 }
+DEPTH_ENCODINGS = ("16UC1", "32FC1", "mono16")
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+WATCHDOG_PERIOD_S = 1.0
 
 
-@dataclass
-class _Pending:
-    stamp_ns: int
-    msg: Image
-    received_wall: float
-    first_try_wall: float | None = None
-    retried: bool = False
+class StartupError(RuntimeError):
+    """The node cannot start (a bad parameter, a missing checkpoint): ``main`` prints the reason."""
 
 
 class MapperNode(Node):
     """See the module docstring. ``pipeline`` may be injected (tests); otherwise it is loaded
-    from the ``checkpoint`` / ``preset`` parameters."""
+    from the ``checkpoint`` / ``preset`` parameters. Raises :class:`StartupError` with the reason
+    when it cannot start; ``destroy_node`` is safe on a half-built node."""
 
     def __init__(self, node_name: str = "mapper", pipeline=None, **kwargs: Any) -> None:
+        self._worker: Worker | None = None  # destroy_node() may run on a half-built node
+        self._shut_down = False
+        self.viz = None
         super().__init__(node_name, **kwargs)
         self.cfg = self._declare_parameters()
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
-        if pipeline is None:
-            from tgsformer_core.runtime.pipeline import MappingPipeline
-
-            pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
-        self.pipeline = pipeline
-        self._model_lock = threading.Lock()
-        if self.cfg.load_map_on_start and self.cfg.map_path:
-            self._load_map_at_start()
-
-        # ---- state shared between callbacks and the worker (guarded by _cond)
-        self._cond = threading.Condition()
-        self._images: collections.deque[_Pending] = collections.deque()
-        self._depths: collections.deque[tuple[int, Image]] = collections.deque(maxlen=32)
-        self._infos: collections.deque[tuple[int, np.ndarray, tuple[int, int]]] = collections.deque(maxlen=32)
-        self._poses = PoseBuffer(int(self.cfg.pose_buffer_s * 1e9), int(self.cfg.pose_tolerance_s * 1e9))
-        self._newest_image_ns: int | None = None
-        self._last_processed_ns: int | None = None
-        self._stop = False
-        self._reset_requested = False
-
-        # ---- statistics
-        self._stats_lock = threading.Lock()
-        self.counts: collections.Counter[str] = collections.Counter()
-        self._logged_kinds: set[str] = set()
-        self._latency_ms: collections.deque[float] = collections.deque(maxlen=500)
-        self._worker_ms: collections.deque[float] = collections.deque(maxlen=500)
-        self._last_map_wall = 0.0
-        self.max_queue_seen = 0
-
-        # ---- I/O
-        sensor_qos = qos_profile_sensor_data if self.cfg.sensor_qos == "sensor_data" else RELIABLE_10
-        self.create_subscription(Image, "image", self._on_image, sensor_qos)
-        self.create_subscription(Image, "depth", self._on_depth, sensor_qos)
-        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, sensor_qos)
-        self.create_subscription(POSE_MSG_TYPES[self.cfg.pose_type], "pose", self._on_pose, sensor_qos)
-        self.pub_occupancy = self.create_publisher(PointCloud2, "~/occupancy", RELIABLE_10)
-        self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)
-        self.pub_map_markers = self.create_publisher(MarkerArray, "~/map_markers", LATCHED)
-        self.pub_gaussians = self.create_publisher(MarkerArray, "~/gaussians", RELIABLE_10) if self.cfg.publish_gaussians else None
-        self.pub_diag = self.create_publisher(DiagnosticArray, self.cfg.diagnostics_topic, RELIABLE_10)
-        self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_service(Trigger, "~/save_map", self._on_save_map)
-        # wall-clock timer: with use_sim_time a ROS-time timer would stop with the bag's /clock
-        self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-        self.viz = None
-        if self.cfg.rerun:
-            self.viz = self._make_visualizer(self.cfg.rerun)
-
-        self._worker = threading.Thread(target=self._worker_loop, name="tgsformer-worker", daemon=True)
+        self._init_mapper(pipeline)
+        self._create_subscriptions()
+        self._create_publishers()
+        self._create_services()
+        self._create_timers()
+        self._register_parameter_callbacks()
         self._worker.start()
         self.get_logger().info(
             f"mapper ready: preset image {self.pipeline.image_hw[1]}x{self.pipeline.image_hw[0]}, depth {'required' if self.pipeline.needs_depth else 'optional'}, "
-            f"pose_type {self.cfg.pose_type}, map_frame '{self.cfg.map_frame}', inputs {self.resolve_topic_name('image')}, {self.resolve_topic_name('depth')}, "
-            f"{self.resolve_topic_name('camera_info')}, {self.resolve_topic_name('pose')}"
+            f"pose_type {self.cfg.pose_type}, map_frame '{self.cfg.map_frame}', frame_policy {self.cfg.frame_policy}, inputs {self.resolve_topic_name('image')}, "
+            f"{self.resolve_topic_name('depth')}, {self.resolve_topic_name('camera_info')}, {self.resolve_topic_name('pose')}"
         )
 
-    # ------------------------------------------------------------------ parameters
+    # ------------------------------------------------------------------ 1. parameters
 
     def _declare_parameters(self) -> MapperConfig:
+        """Declare every :class:`MapperConfig` field with its range; an int given for a float
+        parameter (``-p max_rate_hz:=5``) is taken as that float."""
+        overrides = getattr(self, "_parameter_overrides", {})  # rclpy's --ros-args -p values
         values = {}
         for f in MapperConfig.fields_meta():
-            desc = ParameterDescriptor(description=f.metadata["help"], read_only=bool(f.metadata.get("read_only")))
-            values[f.name] = self.declare_parameter(f.name, f.default, desc).value
-        cfg = MapperConfig(**{k: (float(v) if isinstance(MapperConfig.__dataclass_fields__[k].default, float) and isinstance(v, int) else v) for k, v in values.items()})
+            given = overrides.get(f.name)
+            if given is not None:
+                if is_float_field(f.name) and given.type_ is Parameter.Type.INTEGER:
+                    overrides[f.name] = Parameter(f.name, Parameter.Type.DOUBLE, float(given.value))
+                err = check_value(f.name, given.value)
+                if err:
+                    raise StartupError(f"parameter {f.name}: {err}")
+            try:
+                values[f.name] = self.declare_parameter(f.name, f.default, descriptor_for(f)).value
+            except (InvalidParameterTypeException, InvalidParameterValueException) as e:
+                raise StartupError(f"parameter {f.name}: {e}") from e
+        cfg = MapperConfig(**{k: coerce(k, v) for k, v in values.items()})
         try:
             cfg.validate()
         except ValueError as e:
-            raise SystemExit(f"mapper: invalid {e}") from e
+            raise StartupError(str(e)) from e
         return cfg
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        updates = {}
+    def _register_parameter_callbacks(self) -> None:
+        self.add_pre_set_parameters_callback(self._coerce_parameters)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    @staticmethod
+    def _coerce_parameters(params: list[Parameter]) -> list[Parameter]:
+        """Pre-set: an int for a float parameter becomes that float (``ros2 param set ... 5``)."""
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value)) if is_float_field(p.name) and p.type_ is Parameter.Type.INTEGER else p for p in params]
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """On-set: yes or no with a reason; changes nothing."""
         for p in params:
-            if p.name in ("use_sim_time",):
-                continue
             field = MapperConfig.__dataclass_fields__.get(p.name)
             if field is None:
-                continue
+                continue  # use_sim_time and other rclpy parameters
             if field.metadata.get("read_only"):
                 return SetParametersResult(successful=False, reason=f"{p.name} is read-only: restart the node to change it")
             err = check_value(p.name, p.value)
             if err:
                 return SetParametersResult(successful=False, reason=f"{p.name}: {err}")
-            updates[p.name] = float(p.value) if isinstance(field.default, float) else p.value
-        if updates:
-            self.cfg = dataclasses.replace(self.cfg, **updates)
-            if "min_confidence" in updates:
-                self.pipeline.min_confidence = self.cfg.min_confidence
-            if "pose_tolerance_s" in updates:
-                self._poses.tolerance_ns = int(self.cfg.pose_tolerance_s * 1e9)
-            if "pose_buffer_s" in updates:
-                self._poses.max_age_ns = int(self.cfg.pose_buffer_s * 1e9)
         return SetParametersResult(successful=True)
 
-    # ------------------------------------------------------------------ bookkeeping
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Post-set: apply accepted values (all of one call together)."""
+        updates = {p.name: coerce(p.name, p.value) for p in params if p.name in MapperConfig.__dataclass_fields__}
+        if not updates:
+            return
+        self.cfg = dataclasses.replace(self.cfg, **updates)
+        self.pipeline.min_confidence = self.cfg.min_confidence
+        self.sync.reconfigure(self.cfg.sync_config(self.pipeline.needs_depth))
+        self.health.window_s = self.cfg.diagnostics_window_s
+        self.health.input_timeout_s = self.cfg.input_timeout_s
+        self.problems.period_s = self.cfg.log_period_s
+        if "publish_gaussians" in updates:
+            self._set_publish_gaussians(self.cfg.publish_gaussians)
 
-    def _count(self, kind: str, message: str | None = None, error: bool = False) -> None:
-        """Count an outcome; log the first occurrence of each problem kind."""
-        with self._stats_lock:
-            self.counts[kind] += 1
-            first = kind not in self._logged_kinds
-            if first and message:
-                self._logged_kinds.add(kind)
-        if first and message:
-            (self.get_logger().error if error else self.get_logger().warning)(f"{message} (counted as '{kind}'; logged once)")
+    # ------------------------------------------------------------------ 2. the mapper
 
-    # ------------------------------------------------------------------ callbacks: validate + queue
+    def _init_mapper(self, pipeline) -> None:
+        if pipeline is None:
+            from tgsformer_core.runtime.pipeline import MappingPipeline
+
+            try:
+                pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
+            except (FileNotFoundError, ValueError, RuntimeError) as e:
+                raise StartupError(f"cannot load the model (checkpoint={self.cfg.checkpoint!r}, preset={self.cfg.preset!r}): {type(e).__name__}: {e}") from e
+        self.pipeline = pipeline
+        self._model_lock = threading.Lock()
+        self.health = Health(self.cfg.diagnostics_window_s, self.cfg.input_timeout_s)
+        self.problems = ProblemLog(self.get_logger(), self.cfg.log_period_s)
+        self.sync = FrameSync(self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose)
+        self.store = MapStore(pipeline, self._model_lock, self.get_logger())
+        self._last_map_wall = 0.0
+        if self.cfg.load_map_on_start and self.cfg.map_path:
+            self.store.load_at_start(self.cfg.map_path)
+        if self.cfg.rerun:
+            self.viz = self._make_visualizer(self.cfg.rerun)
+        self._worker = Worker(self._step, self._on_worker_error)
+
+    # ------------------------------------------------------------------ 3. subscriptions: validate + queue
+
+    def _create_subscriptions(self) -> None:
+        qos = qos_profile_sensor_data if self.cfg.sensor_qos == "sensor_data" else RELIABLE_10
+        self.create_subscription(Image, "image", self._on_image, qos)
+        self.create_subscription(Image, "depth", self._on_depth, qos)
+        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
+        self.create_subscription(POSE_MSG_TYPES[self.cfg.pose_type], "pose", self._on_pose, qos)
 
     def _on_image(self, msg: Image) -> None:
+        self.health.received("image", msg.header.frame_id)
         try:
             bpp = bytes_per_pixel(msg.encoding)
         except ConversionError as e:
-            self._count("bad_image_encoding", f"image dropped: {e}")
+            self._warn("bad_image_encoding", f"image dropped: {e}")
             return
         if msg.height == 0 or msg.width == 0 or msg.step < msg.width * bpp or len(msg.data) < msg.step * msg.height:
-            self._count("bad_image_data", f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}")
+            self._warn("bad_image_data", f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}")
             return
-        stamp = stamp_ns_from_msg(msg.header.stamp)
-        with self._cond:
-            self._images.append(_Pending(stamp, msg, time.monotonic()))
-            self.counts["received"] += 1
-            if self._newest_image_ns is None or stamp > self._newest_image_ns:
-                self._newest_image_ns = stamp
-            while len(self._images) > self.cfg.queue_size:
-                self._images.popleft()
-                self._count("dropped_queue_full", f"input queue full ({self.cfg.queue_size}): the worker is slower than the image rate; oldest images are dropped")
-            self.max_queue_seen = max(self.max_queue_seen, len(self._images))
-            self._cond.notify()
+        for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns()):
+            self._warn(d.reason.value, d.detail)
+        self._worker.wake()
 
     def _on_depth(self, msg: Image) -> None:
-        if msg.encoding not in ("16UC1", "32FC1", "mono16"):
-            self._count("bad_depth_encoding", f"depth dropped: encoding {msg.encoding!r}, expected 16UC1 (mm) or 32FC1 (m)")
+        self.health.received("depth")
+        if msg.encoding not in DEPTH_ENCODINGS:
+            self._warn("bad_depth_encoding", f"depth dropped: encoding {msg.encoding!r}, expected 16UC1 (mm) or 32FC1 (m)")
             return
-        with self._cond:
-            self._depths.append((stamp_ns_from_msg(msg.header.stamp), msg))
-            self._cond.notify()
+        self.sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width))
+        self._worker.wake()
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
+        self.health.received("camera_info")
         try:
             K, hw = intrinsics_from_msg(msg)
         except ConversionError as e:
-            self._count("bad_camera_info", f"camera_info dropped: {e}")
+            self._warn("bad_camera_info", f"camera_info dropped: {e}")
             return
-        with self._cond:
-            self._infos.append((stamp_ns_from_msg(msg.header.stamp), K, hw))
-            self._cond.notify()
+        self.sync.add_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw)
+        self._worker.wake()
 
     def _on_pose(self, msg) -> None:
+        self.health.received("pose")
         try:
             T, stamp, frame_id, _ = T_world_cam_from_msg(msg)
         except ConversionError as e:
-            self._count("bad_pose", f"pose dropped: {e}")
+            self._warn("bad_pose", f"pose dropped: {e}")
             return
         if frame_id and frame_id.lstrip("/") != self.cfg.map_frame.lstrip("/"):
-            self._count("pose_frame_mismatch", f"pose in frame '{frame_id}' but map_frame is '{self.cfg.map_frame}': using it as '{self.cfg.map_frame}' (no tf available)")
-        newest = self._poses.newest_ns
-        if newest is not None and stamp < newest - int(self.cfg.time_jump_back_s * 1e9):
-            self._poses.clear()
-        self._poses.add(stamp, T)
-        with self._cond:
-            self._cond.notify()
+            self._warn("pose_frame_mismatch", f"pose in frame '{frame_id}' but map_frame is '{self.cfg.map_frame}': using it as '{self.cfg.map_frame}' (no tf available)")
+        self.sync.add_pose(stamp, T)
+        self._worker.wake()
 
-    # ------------------------------------------------------------------ services
+    # ------------------------------------------------------------------ 4. publishers
+
+    def _create_publishers(self) -> None:
+        self.pub_occupancy = self.create_publisher(PointCloud2, "~/occupancy", RELIABLE_10)
+        self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)
+        self.pub_map_markers = self.create_publisher(MarkerArray, "~/map_markers", LATCHED)
+        self.pub_gaussians = None
+        self._set_publish_gaussians(self.cfg.publish_gaussians)
+        self.pub_diag = self.create_publisher(DiagnosticArray, self.cfg.diagnostics_topic, RELIABLE_10)
+
+    def _set_publish_gaussians(self, on: bool) -> None:
+        """``publish_gaussians`` at start or at run time: the publisher exists from the first
+        time it is switched on; the pipeline keeps each frame's Gaussians only while on."""
+        if on and self.pub_gaussians is None:
+            self.pub_gaussians = self.create_publisher(MarkerArray, "~/gaussians", RELIABLE_10)
+        self.pipeline.keep_gaussians = bool(on)
+
+    def _publish(self, publisher, msg) -> None:
+        """Publish unless the node is shutting down (then the frame's output is let go quietly)."""
+        if self._shut_down or not self.context.ok():
+            return
+        publisher.publish(msg)
+
+    # ------------------------------------------------------------------ 5. services
+
+    def _create_services(self) -> None:
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/save_map", self._on_save_map)
 
     def _on_reset(self, request, response):
         with self._model_lock:
             self.pipeline.reset()
-            self._last_processed_ns = None
-        self._count("resets")
-        self._publish_map(force_empty=True)
-        response.success = True
-        response.message = "map cleared"
+            self.sync.forget_mapped()
+        self.health.count("resets")
+        self.health.reset_window()
+        self._publish_map(empty=True)
+        response.success, response.message = True, "map cleared"
         self.get_logger().info("map reset by service call")
         return response
 
     def _on_save_map(self, request, response):
-        path = self.cfg.map_path
-        if not path:
-            response.success, response.message = False, "parameter map_path is empty: set it (ros2 param set <node> map_path /path/map.safetensors)"
-            return response
-        try:
-            with self._model_lock:
-                self.pipeline.save_map(path)
-                n = len(self.pipeline.memory)
-            response.success, response.message = True, f"saved {n} primitives to {path}"
-        except Exception as e:  # the node must survive a bad path / full disk
-            response.success, response.message = False, f"could not save map to {path}: {e}"
+        response.success, response.message = self.store.save(self.cfg.map_path)
         return response
 
-    def _load_map_at_start(self) -> None:
-        from pathlib import Path
+    # ------------------------------------------------------------------ 6. timers
 
-        p = Path(self.cfg.map_path)
-        if not p.exists():
-            self.get_logger().warning(f"load_map_on_start: {p} does not exist; starting with an empty map")
+    def _create_timers(self) -> None:
+        # wall-clock timers: with use_sim_time a ROS-time timer would stop with the bag's /clock
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics, clock=steady)
+        self.create_timer(WATCHDOG_PERIOD_S, self._watchdog, clock=steady)
+
+    def _watchdog(self) -> None:
+        if self._worker is None or self._worker.stopping:
             return
-        try:
-            self.pipeline.load_map(p)
-            self.get_logger().info(f"loaded map {p} ({len(self.pipeline.memory)} primitives)")
-        except Exception as e:
-            self.get_logger().error(f"could not load map {p}: {e}; starting with an empty map (the file is left untouched)")
+        alive = self._worker.alive
+        restarted = self._worker.check()
+        if restarted:
+            self.problems.error("worker_restarts", "the worker thread died: restarted it")
+        self.health.worker_state(alive or restarted, restarted=restarted)
 
-    # ------------------------------------------------------------------ worker
+    def stats(self) -> dict[str, Any]:
+        """What the diagnostics publish (values by key)."""
+        return self.health.report(self._extra_values()).values
 
-    def _match(self, buf, stamp_ns: int):
-        best, best_dt = None, None
-        for item in buf:
-            dt = abs(item[0] - stamp_ns)
-            if best_dt is None or dt < best_dt:
-                best, best_dt = item, dt
-        if best is None or best_dt > int(self.cfg.sync_slop_s * 1e9):
-            return None
-        return best
+    def _extra_values(self) -> dict[str, Any]:
+        return {
+            "memory_primitives": self.pipeline.num_primitives,
+            "memory_mb": round(self.pipeline.memory_bytes / 2**20, 3),
+            "queue": self.sync.queue_len,
+            "max_queue_seen": self.sync.max_queue_seen,
+            "frame_policy": self.cfg.frame_policy,
+        }
 
-    def _next_ready(self) -> tuple[_Pending, np.ndarray, tuple, Image | None] | None:
-        """Pop the head image if it can be processed now; drop it if it never can. ``None`` =
-        nothing ready (caller waits)."""
-        while self._images:
-            item = self._images[0]
-            now = time.monotonic()
-            if item.first_try_wall is None:
-                item.first_try_wall = now
-            waited = now - item.first_try_wall
-            timed_out = waited >= self.cfg.pose_wait_s
-            if self._newest_image_ns is not None and self._newest_image_ns - item.stamp_ns > int(self.cfg.stale_after_s * 1e9):
-                self._images.popleft()
-                self._count("dropped_stale", f"image {item.stamp_ns} ns is more than stale_after_s={self.cfg.stale_after_s} older than the newest image")
+    def _publish_diagnostics(self) -> None:
+        report = self.health.report(self._extra_values())
+        self._publish(self.pub_diag, diagnostic_array(report, f"{self.get_fully_qualified_name()}: mapping", self.get_clock().now().to_msg()))
+
+    # ------------------------------------------------------------------ the worker
+
+    def _warn(self, kind: str, message: str) -> None:
+        """Count a problem and log it (rate-limited, WARN severity)."""
+        self.health.count(kind)
+        self.problems.warning(kind, message)
+
+    def _on_worker_error(self, e: BaseException) -> None:
+        """The failure policy: one frame's exception is counted, logged (ERROR, rate-limited)."""
+        self.health.count("frame_errors")
+        self.problems.error("frame_errors", f"frame failed: {type(e).__name__}: {e}")
+
+    def _now_ns(self) -> int | None:
+        """The node's clock (sim or wall); None before sim time has started."""
+        ns = self.get_clock().now().nanoseconds
+        return ns if ns > 0 else None
+
+    def _step(self) -> bool:
+        """One worker iteration: count what the sync decided, map the ready frame if any."""
+        decisions = self.sync.poll(self._now_ns(), time.monotonic_ns())
+        for d in decisions:
+            if d.kind is Kind.READY:
                 continue
-            if self.cfg.max_rate_hz > 0 and self._last_processed_ns is not None and 0 <= item.stamp_ns - self._last_processed_ns < int(1e9 / self.cfg.max_rate_hz):
-                self._images.popleft()
-                self._count("dropped_over_rate")
-                continue
-            info = self._match(self._infos, item.stamp_ns) or (self._infos[-1] if self._infos else None)
-            depth = None
-            missing = None
-            if info is None:
-                missing = ("no_camera_info", "no camera_info received yet: images wait, then are dropped")
-            elif self.pipeline.needs_depth:
-                d = self._match(self._depths, item.stamp_ns)
-                if d is None:
-                    missing = ("no_depth", f"no depth image within sync_slop_s={self.cfg.sync_slop_s} of the colour image (the model's depth prior is 'sensor')")
-                else:
-                    depth = d[1]
-            pose = None
-            if missing is None:
-                res = self._poses.lookup(item.stamp_ns)
-                if res.status is Lookup.OK:
-                    pose = res.T_world_cam
-                elif res.status is Lookup.RETRY and timed_out:
-                    pose = nearest_within(self._poses, item.stamp_ns)
-                    if pose is None:
-                        missing = ("no_pose", f"no pose within pose_tolerance_s={self.cfg.pose_tolerance_s} of image stamps after waiting pose_wait_s={self.cfg.pose_wait_s}: check the pose topic and stamps")
-                elif res.status is Lookup.RETRY:
-                    missing = ("retry", None)
-                elif timed_out:
-                    missing = ("no_pose", f"no pose for image stamp ({res.status.value}): poses must bracket image stamps within pose_tolerance_s={self.cfg.pose_tolerance_s}")
-                else:  # too old / gap: the right pose may still be in flight (e.g. just after a time jump)
-                    missing = ("retry", None)
-            if missing is None:
-                self._images.popleft()
-                return item, pose, info, depth
-            if not timed_out:
-                if not item.retried:
-                    item.retried = True
-                    self.counts["retried"] += 1
-                return None
-            self._images.popleft()
-            kind, message = missing
-            self._count("dropped_" + (kind if kind != "retry" else "no_pose"), message)
-        return None
+            if d.reason is Reason.RETRIED:
+                self.health.count(d.reason.value)
+            elif d.kind is Kind.SKIP:
+                self.health.count(d.reason.value)  # policy: counted, not logged
+            else:
+                self._warn(d.reason.value, d.detail)
+        if not decisions or decisions[-1].kind is not Kind.READY:
+            return False
+        self._map_frame(decisions[-1].frame)
+        return True
 
-    def _worker_loop(self) -> None:
-        while True:
-            with self._cond:
-                if self._stop:
-                    return
-                ready = self._next_ready()
-                if ready is None:
-                    self._cond.wait(timeout=0.01)
-                    continue
-            try:
-                self._process(*ready)
-            except Exception as e:  # one bad frame never kills the node
-                self._count("frame_errors", f"frame failed: {type(e).__name__}: {e}", error=True)
-
-    def _process(self, item: _Pending, T_world_cam: np.ndarray, info, depth_msg: Image | None) -> None:
-        _, K, info_hw = info
+    def _map_frame(self, fr: SyncedFrame) -> None:
         try:
-            rgb = rgb_from_msg(item.msg)
-            depth = depth_m_from_msg(depth_msg) if depth_msg is not None else None
+            rgb = rgb_from_msg(fr.image)
+            depth = depth_m_from_msg(fr.depth) if fr.depth is not None else None
         except ConversionError as e:
-            self._count("bad_image_data", f"image dropped: {e}")
+            self._warn("bad_image_data", f"image dropped: {e}")
             return
-        if rgb.shape[:2] != tuple(info_hw):
-            self._count("dropped_size_mismatch", f"image is {rgb.shape[1]}x{rgb.shape[0]} but camera_info says {info_hw[1]}x{info_hw[0]}")
-            return
-        if depth is not None and depth.shape[0] * rgb.shape[1] != depth.shape[1] * rgb.shape[0]:
-            self._count("dropped_depth_aspect", f"depth {depth.shape[1]}x{depth.shape[0]} is not registered to the {rgb.shape[1]}x{rgb.shape[0]} colour image (different aspect)")
-            return
-        if self._last_processed_ns is not None and item.stamp_ns < self._last_processed_ns - int(self.cfg.time_jump_back_s * 1e9):
+        if fr.reset_map:
             with self._model_lock:
                 self.pipeline.reset()
-            self._count("time_jump_resets", "time went backwards (a looped bag?): the map was reset", error=False)
-            self.get_logger().warning(f"stamp {item.stamp_ns} is before the last processed {self._last_processed_ns}: map reset")
+            self._warn(Reason.TIME_JUMP.value, f"time went backwards (a looped bag?): stamp {fr.stamp_ns} is more than time_jump_back_s={self.cfg.time_jump_back_s} before the last mapped frame: the map was reset")
         t0 = time.monotonic()
         with self._model_lock:
-            frame = self.pipeline.make_frame(rgb, K, T_world_cam, depth, item.stamp_ns)
+            frame = self.pipeline.make_frame(rgb, fr.K, fr.T_world_cam, depth, fr.stamp_ns)
             result = self.pipeline.process(frame)
-        self._last_processed_ns = item.stamp_ns
-        stamp = stamp_from_ns(item.stamp_ns)
-        self.pub_occupancy.publish(msg_from_occupancy(result.centers, result.labels, result.confidences, stamp, self.cfg.map_frame))
-        if self.pub_gaussians is not None and result.gaussians is not None:
-            g = result.gaussians
-            labels = (g.sem_logits.argmax(-1) + 1).numpy()
-            self.pub_gaussians.publish(marker_array_from_gaussians(g.means.numpy(), g.scales.numpy(), g.rotations.numpy(), labels, stamp, self.cfg.map_frame))
+        self.sync.mapped(fr)
+        stamp = stamp_from_ns(fr.stamp_ns)
+        self._publish(self.pub_occupancy, msg_from_occupancy(result.centers, result.labels, result.confidences, stamp, self.cfg.map_frame))
+        if self.pub_gaussians is not None and self.cfg.publish_gaussians and result.gaussians is not None:
+            means, scales, rotations, labels = self.pipeline.gaussian_arrays(result.gaussians)
+            self._publish(self.pub_gaussians, marker_array_from_gaussians(means, scales, rotations, labels, stamp, self.cfg.map_frame))
         done = time.monotonic()
-        with self._stats_lock:
-            self.counts["processed"] += 1
-            self._worker_ms.append((done - t0) * 1e3)
-            self._latency_ms.append((done - item.received_wall) * 1e3)
+        worker_ms, latency_ms = (done - t0) * 1e3, (time.monotonic_ns() - fr.received_steady_ns) / 1e6
+        self.health.processed(latency_ms, worker_ms)
         if self.viz is not None:
-            self._log_rerun(result, rgb, depth, K, T_world_cam)
+            self._log_rerun(result, rgb, depth, fr.K, fr.T_world_cam, latency_ms, worker_ms)
         if self.cfg.map_publish_period_s > 0 and done - self._last_map_wall >= self.cfg.map_publish_period_s:
             self._publish_map(stamp=stamp)
 
-    def _publish_map(self, stamp=None, force_empty: bool = False) -> None:
-        stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-        if force_empty:
-            centers, labels, conf, voxel = np.zeros((0, 3), np.float32), np.zeros(0, np.uint16), np.zeros(0, np.float32), 0.08
-        else:
-            with self._model_lock:
-                centers, labels, conf, voxel = self.map_voxels()
-        self.pub_map.publish(msg_from_occupancy(centers, labels, conf, stamp, self.cfg.map_frame))
-        if self.cfg.publish_markers:
-            self.pub_map_markers.publish(marker_array_from_occupancy(centers, labels, voxel, stamp, self.cfg.map_frame, ns="map"))
-        self._last_map_wall = time.monotonic()
-        if self.viz is not None and len(centers):
-            self.viz.log_global_map(centers, labels)
-
-    def map_voxels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Occupied voxels of the global map in the configured ``output_mode`` (caller holds the lock)."""
-        if self.cfg.output_mode == "primitives":
-            gs = self.pipeline.memory.all()
-            if len(gs) == 0:
-                return np.zeros((0, 3), np.float32), np.zeros(0, np.uint16), np.zeros(0, np.float32), self.pipeline.memory.voxel_size_m
-            probs = gs.sem_logits.softmax(-1)
-            conf, lab = probs.max(-1)
-            keep = gs.opacities >= 0.5
-            return gs.means[keep].numpy().astype(np.float32), (lab[keep] + 1).numpy().astype(np.uint16), conf[keep].numpy().astype(np.float32), self.pipeline.memory.voxel_size_m
-        c, lab, conf, _ = self.pipeline.global_map()
-        return c, lab, conf, 0.08
+    def _publish_map(self, stamp=None, empty: bool = False) -> None:
+        """``~/map`` (+ markers); a failure is counted as ``publish_errors``, never raised."""
+        try:
+            stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+            if empty:
+                m = self.pipeline.empty_map()
+            else:
+                with self._model_lock:
+                    m = self.pipeline.map_voxels(self.cfg.output_mode)
+            self._publish(self.pub_map, msg_from_occupancy(m.centers, m.labels, m.confidences, stamp, self.cfg.map_frame))
+            if self.cfg.publish_markers:
+                self._publish(self.pub_map_markers, marker_array_from_occupancy(m.centers, m.labels, m.voxel_size_m, stamp, self.cfg.map_frame, ns="map"))
+            if self.viz is not None and len(m):
+                self.viz.log_global_map(m.centers, m.labels)
+        except Exception as e:  # noqa: BLE001 -- the map stays unpublished; mapping goes on
+            self.health.count("publish_errors")
+            self.problems.error("publish_errors", f"~/map not published: {type(e).__name__}: {e}")
+        finally:
+            self._last_map_wall = time.monotonic()
 
     def _make_visualizer(self, spec: str):
         from tgsformer_core.viz import RerunVisualizer
@@ -442,96 +406,68 @@ class MapperNode(Node):
             return RerunVisualizer(app_id="tgsformer_mapper", sink="save", path=spec[5:], log_gaussians=self.cfg.publish_gaussians)
         if spec in ("spawn", "serve"):
             return RerunVisualizer(app_id="tgsformer_mapper", sink=spec, host="127.0.0.1")
-        raise SystemExit(f"mapper: parameter rerun: expected '', 'save:<file.rrd>', 'spawn' or 'serve', got {spec!r}")
+        raise StartupError(f"parameter rerun: expected '', 'save:<file.rrd>', 'spawn' or 'serve', got {spec!r}")
 
-    def _log_rerun(self, result, rgb, depth, K, T) -> None:
+    def _log_rerun(self, result, rgb, depth, K, T, latency_ms: float, worker_ms: float) -> None:
         try:
             self.viz.log_frame(result.frame_index, result.stamp_ns, rgb, depth, K, T)
             self.viz.log_local_occupancy(result.centers, result.labels)
-            self.viz.log_scalars(latency_ms=self._latency_ms[-1], worker_ms=self._worker_ms[-1], primitives=result.n_fused, memory_primitives=result.memory_primitives, memory_mb=result.memory_bytes / 2**20)
-        except Exception as e:
-            self._count("rerun_errors", f"rerun logging failed: {e}")
-
-    # ------------------------------------------------------------------ diagnostics
-
-    def stats(self) -> dict[str, Any]:
-        with self._stats_lock:
-            lat = np.array(self._latency_ms) if self._latency_ms else np.zeros(1)
-            work = np.array(self._worker_ms) if self._worker_ms else np.zeros(1)
-            counts = dict(self.counts)
-        return {
-            "counts": counts,
-            "latency_p50_ms": float(np.percentile(lat, 50)),
-            "latency_p95_ms": float(np.percentile(lat, 95)),
-            "worker_p50_ms": float(np.percentile(work, 50)),
-            "worker_p95_ms": float(np.percentile(work, 95)),
-            "memory_primitives": len(self.pipeline.memory),
-            "memory_bytes": int(self.pipeline.memory.nbytes()),
-            "queue": len(self._images),
-            "max_queue_seen": self.max_queue_seen,
-        }
-
-    def _publish_diagnostics(self) -> None:
-        s = self.stats()
-        dropped = sum(v for k, v in s["counts"].items() if k.startswith("dropped_"))
-        st = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: mapping", hardware_id="tgsformer")
-        st.level = DiagnosticStatus.OK if dropped == 0 and not s["counts"].get("frame_errors") else DiagnosticStatus.WARN
-        st.message = f"{s['counts'].get('processed', 0)} frames processed, {dropped} dropped"
-        vals = {
-            "frames_processed": s["counts"].get("processed", 0),
-            "frames_received": s["counts"].get("received", 0),
-            "frames_dropped": dropped,
-            "latency_p50_ms": round(s["latency_p50_ms"], 1),
-            "latency_p95_ms": round(s["latency_p95_ms"], 1),
-            "worker_p50_ms": round(s["worker_p50_ms"], 1),
-            "memory_primitives": s["memory_primitives"],
-            "memory_mb": round(s["memory_bytes"] / 2**20, 3),
-            "queue": s["queue"],
-            "max_queue_seen": s["max_queue_seen"],
-            **{k: v for k, v in s["counts"].items() if k not in ("processed", "received")},
-        }
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.pub_diag.publish(arr)
+            self.viz.log_scalars(latency_ms=latency_ms, worker_ms=worker_ms, primitives=result.n_fused, memory_primitives=result.memory_primitives, memory_mb=result.memory_bytes / 2**20)
+        except Exception as e:  # noqa: BLE001 -- visualisation never stops the mapping
+            self._warn("rerun_errors", f"rerun logging failed: {e}")
 
     # ------------------------------------------------------------------ shutdown
 
-    def destroy_node(self) -> None:
-        with self._cond:
-            self._stop = True
-            self._cond.notify_all()
-        if self._worker.is_alive():
-            self._worker.join(timeout=10)
-        if self.cfg.save_map_on_shutdown and self.cfg.map_path:
-            try:
-                with self._model_lock:
-                    self.pipeline.save_map(self.cfg.map_path)
-                self.get_logger().info(f"saved map to {self.cfg.map_path} on shutdown")
-            except Exception as e:
-                self.get_logger().error(f"could not save map on shutdown: {e}")
+    def shutdown(self) -> None:
+        """Stop the worker after the frame in flight (published while the context is valid),
+        save on shutdown if asked, close Rerun. Idempotent; safe on a half-built node."""
+        if self._shut_down:
+            return
+        if self._worker is not None and not self._worker.stop(timeout_s=30):
+            self.get_logger().error("the worker did not finish its frame within 30 s")
+        self._shut_down = True
+        cfg = getattr(self, "cfg", None)
+        if cfg is not None and cfg.save_map_on_shutdown and cfg.map_path and hasattr(self, "store"):
+            self.store.save_on_shutdown(cfg.map_path)
         if self.viz is not None:
             self.viz.close()
+            self.viz = None
+
+    def destroy_node(self) -> None:
+        self.shutdown()
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run tgsformer_ros mapper`` and ``python -m tgsformer_ros.mapper``."""
-    from rclpy.executors import ExternalShutdownException
+    """Entry point of ``ros2 run tgsformer_ros mapper`` and ``python -m tgsformer_ros.mapper``.
 
-    rclpy.init(args=sys.argv if args is None else args)
+    SIGINT / SIGTERM end the spin loop; the node then finishes the frame in flight, saves if
+    asked, and only then is ROS shut down (so nothing publishes on a dead context)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = None
+    rc = 0
     try:
         node = MapperNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except StartupError as e:
+        print(f"mapper: cannot start: {e}", file=sys.stderr, flush=True)
+        rc = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return rc
 
 
 if __name__ == "__main__":

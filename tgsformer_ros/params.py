@@ -1,43 +1,39 @@
 """The mapper's ROS parameters, declared once from one dataclass.
 
 Every field of :class:`MapperConfig` becomes a parameter with its default, its help text as the
-descriptor's description, and its validator; ``read_only`` fields need a restart. The
-set-parameters callback rejects invalid values with a reason instead of crashing the node.
+descriptor's description, its finite range (``floating_point_range`` / ``integer_range``, so
+``ros2 param describe`` shows it) and its validator; ``read_only`` fields need a restart.
+:func:`check_value` is the one check, used at start and by the node's on-set callback: it accepts
+an int for a float parameter, refuses NaN / inf and anything outside the range with a reason,
+and never raises.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
+
+from tgsformer_core.runtime.frame_sync import POLICIES, FrameSyncConfig
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "TransformStamped")
 QOS_CHOICES = ("sensor_data", "reliable")
 OUTPUT_MODES = ("splat", "primitives")
 
 
-def _p(default: Any, help: str, check: Callable[[Any], str | None] | None = None, read_only: bool = False):
-    return field(default=default, metadata={"help": help, "check": check, "read_only": read_only})
-
-
-def _positive(v) -> str | None:
-    return None if float(v) > 0 else "must be > 0"
-
-
-def _non_negative(v) -> str | None:
-    return None if float(v) >= 0 else "must be >= 0"
+def _p(default: Any, help: str, check: Callable[[Any], str | None] | None = None, read_only: bool = False, range: tuple[float, float] | None = None):
+    """One parameter: default, help, optional extra check, read-only flag, inclusive range."""
+    if isinstance(default, (int, float)) and not isinstance(default, bool) and range is None:
+        raise TypeError(f"numeric parameter with default {default!r} needs a finite range")
+    return field(default=default, metadata={"help": help, "check": check, "read_only": read_only, "range": range})
 
 
 def _choice(options: tuple[str, ...]) -> Callable[[Any], str | None]:
     return lambda v: None if v in options else f"must be one of {', '.join(options)}"
 
 
-def _int_at_least(n: int) -> Callable[[Any], str | None]:
-    return lambda v: None if int(v) >= n else f"must be an integer >= {n}"
-
-
-def _unit(v) -> str | None:
-    return None if 0.0 <= float(v) <= 1.0 else "must be in [0, 1]"
+DAY_S = 86_400.0
 
 
 @dataclass
@@ -50,21 +46,28 @@ class MapperConfig:
     map_frame: str = _p("map", "frame of every output and of the input poses", None, True)
     pose_type: str = _p("PoseStamped", "message type on the pose topic", _choice(POSE_TYPES), True)
     sensor_qos: str = _p("sensor_data", "QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable", _choice(QOS_CHOICES), True)
-    queue_size: int = _p(4, "bounded input queue of images waiting for the worker (oldest dropped)", _int_at_least(1), True)
-    max_rate_hz: float = _p(0.0, "process at most this many frames per second (0 = as fast as the worker goes); extra frames are dropped", _non_negative)
-    stale_after_s: float = _p(2.0, "drop an image when it is older than the newest image by more than this", _positive)
-    pose_tolerance_s: float = _p(0.1, "max distance to a pose (or half the gap between bracketing poses) for a lookup", _positive)
-    pose_wait_s: float = _p(0.5, "how long an image waits for its pose / depth / camera_info before it is dropped", _positive)
-    pose_buffer_s: float = _p(10.0, "how much pose history is kept", _positive)
-    sync_slop_s: float = _p(0.02, "max stamp difference between image, depth and camera_info of one frame", _non_negative)
-    time_jump_back_s: float = _p(1.0, "an image stamp this much older than the last processed one resets the map (a looped bag)", _positive)
-    min_confidence: float = _p(0.0, "occupied voxels whose class probability is below this are not published", _unit)
+    queue_size: int = _p(4, "bounded input queue of images waiting for the worker (oldest dropped)", None, True, (1, 1000))
+    frame_policy: str = _p("newest", "which waiting frame the worker maps: newest (the newest ready one; older ones are skipped_superseded, latency never grows with the queue) or all (every frame in arrival order, as tgsformer run)", _choice(POLICIES))
+    max_rate_hz: float = _p(0.0, "map at most this many frames per second (0 = as fast as the worker goes); frames in between are skipped_rate", None, False, (0.0, 1000.0))
+    keyframe_min_translation_m: float = _p(0.0, "map a frame only when the camera moved at least this far since the last mapped frame, or turned keyframe_min_rotation_deg (both 0 = every frame); others are skipped_keyframe", None, False, (0.0, 100.0))
+    keyframe_min_rotation_deg: float = _p(0.0, "see keyframe_min_translation_m (0 = rotation is no criterion)", None, False, (0.0, 180.0))
+    stale_after_s: float = _p(2.0, "drop an image whose stamp is older than the node's clock (sim or wall time) by more than this", None, False, (0.001, DAY_S))
+    max_future_s: float = _p(1.0, "drop an image whose stamp is ahead of the node's clock by more than this (dropped_future)", None, False, (0.0, DAY_S))
+    pose_tolerance_s: float = _p(0.1, "max distance to a pose (or half the gap between bracketing poses) for a lookup", None, False, (0.0001, 60.0))
+    pose_wait_s: float = _p(0.5, "how long an image waits for its pose / depth / camera_info before it is dropped", None, False, (0.001, 60.0))
+    pose_buffer_s: float = _p(10.0, "how much pose history is kept", None, False, (0.1, 3_600.0))
+    sync_slop_s: float = _p(0.02, "max stamp difference between image, depth and camera_info of one frame", None, False, (0.0, 10.0))
+    time_jump_back_s: float = _p(1.0, "an image stamp this much older than the last processed one resets the map (a looped bag)", None, False, (0.001, DAY_S))
+    min_confidence: float = _p(0.0, "occupied voxels whose class probability is below this are not published", None, False, (0.0, 1.0))
     output_mode: str = _p("splat", "global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)", _choice(OUTPUT_MODES))
-    map_publish_period_s: float = _p(2.0, "period of ~/map and ~/map_markers (latched); 0 disables", _non_negative)
+    map_publish_period_s: float = _p(2.0, "period of ~/map and ~/map_markers (latched); 0 disables", None, False, (0.0, 3_600.0))
     publish_markers: bool = _p(True, "publish ~/map_markers (MarkerArray of per-class CUBE_LISTs)")
-    publish_gaussians: bool = _p(False, "publish ~/gaussians (MarkerArray of ellipsoids of the current frame)")
+    publish_gaussians: bool = _p(False, "publish ~/gaussians (MarkerArray of ellipsoids of the current frame); may be switched at run time")
     diagnostics_topic: str = _p("/diagnostics", "topic of the DiagnosticArray", None, True)
-    diagnostics_period_s: float = _p(1.0, "period of the diagnostics", _positive, True)
+    diagnostics_period_s: float = _p(1.0, "period of the diagnostics", None, True, (0.01, 3_600.0))
+    diagnostics_window_s: float = _p(10.0, "the diagnostics level (OK / WARN / ERROR) is judged over drops and errors of this last window", None, False, (0.1, DAY_S))
+    input_timeout_s: float = _p(5.0, "diagnostics report STALE when no image arrived for this long", None, False, (0.1, DAY_S))
+    log_period_s: float = _p(10.0, "each kind of problem is logged at its first occurrence, then at most once per this period (with the count)", None, False, (0.0, DAY_S))
     map_path: str = _p("", "file the ~/save_map service writes (and load_map_on_start reads)")
     load_map_on_start: bool = _p(False, "load map_path at start when it exists", None, True)
     save_map_on_shutdown: bool = _p(False, "write map_path when the node shuts down")
@@ -80,19 +83,70 @@ class MapperConfig:
             if err:
                 raise ValueError(f"parameter {f.name}: {err}")
 
+    def sync_config(self, needs_depth: bool) -> FrameSyncConfig:
+        """The :class:`FrameSyncConfig` these parameters describe."""
+        return FrameSyncConfig(
+            policy=self.frame_policy, queue_size=self.queue_size, max_rate_hz=self.max_rate_hz, stale_after_s=self.stale_after_s,
+            max_future_s=self.max_future_s, pose_tolerance_s=self.pose_tolerance_s, pose_wait_s=self.pose_wait_s,
+            pose_buffer_s=self.pose_buffer_s, sync_slop_s=self.sync_slop_s, time_jump_back_s=self.time_jump_back_s,
+            keyframe_min_translation_m=self.keyframe_min_translation_m, keyframe_min_rotation_deg=self.keyframe_min_rotation_deg,
+            needs_depth=needs_depth,
+        )  # fmt: skip
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(MapperConfig)}
+
+
+def is_float_field(name: str) -> bool:
+    f = _FIELDS.get(name)
+    return f is not None and type(f.default) is float
+
+
+def coerce(name: str, value: Any) -> Any:
+    """``value`` as the field's type where that is lossless (an int for a float field)."""
+    if is_float_field(name) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
 
 def check_value(name: str, value: Any) -> str | None:
     """Reason why ``value`` is not valid for parameter ``name`` (None when valid)."""
-    f = {f.name: f for f in dataclasses.fields(MapperConfig)}.get(name)
+    f = _FIELDS.get(name)
     if f is None:
         return f"unknown parameter {name!r}"
     want = type(f.default)
-    if want is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
+    value = coerce(name, value)
     if not isinstance(value, want) or (want is int and isinstance(value, bool)):
         return f"expected {want.__name__}, got {type(value).__name__}"
+    rng = f.metadata.get("range")
+    if rng is not None:
+        lo, hi = rng
+        if want is float and not math.isfinite(value):
+            return f"must be a finite number in [{_fmt(lo)}, {_fmt(hi)}], got {value}"
+        if not lo <= value <= hi:
+            kind = "an integer" if want is int else "a number"
+            return f"must be {kind} in [{_fmt(lo)}, {_fmt(hi)}], got {_fmt(value)}"
     check = f.metadata.get("check")
     try:
         return check(value) if check else None
     except (TypeError, ValueError) as e:
         return str(e)
+
+
+def descriptor_for(f: dataclasses.Field):
+    """The ``rcl_interfaces/ParameterDescriptor`` of one field: help text, read-only flag and
+    its range, so tools show them and rclpy enforces the range before our callback runs."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = ParameterDescriptor(description=f.metadata["help"], read_only=bool(f.metadata.get("read_only")))
+    rng = f.metadata.get("range")
+    if rng is not None:
+        if type(f.default) is float:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)]
+        else:
+            desc.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
+    return desc

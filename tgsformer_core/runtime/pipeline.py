@@ -24,6 +24,9 @@ from tgsformer_core.geometry.grid import VoxelGrid
 LOCAL_DIMS = (60, 60, 36)
 """Occ-ScanNet's local box: 4.8 x 4.8 x 2.88 m at 0.08 m."""
 LOCAL_VOXEL_M = 0.08
+PRIMITIVE_MIN_OPACITY = 0.5
+"""A stored Gaussian counts as occupied in ``map_voxels(mode="primitives")`` from this opacity."""
+MAP_MODES = ("splat", "primitives")
 
 
 def local_grid_for_pose(T_world_cam: np.ndarray, dims=LOCAL_DIMS, voxel_size_m: float = LOCAL_VOXEL_M, floor_z_m: float | None = None) -> VoxelGrid:
@@ -73,6 +76,23 @@ class FrameResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     gaussians: object | None = None
     """The fused :class:`GaussianSet` of the frame (CPU, detached), for visualisation."""
+
+
+@dataclass
+class MapVoxels:
+    """Occupied voxels of the global map (numpy, ready for messages)."""
+
+    centers: np.ndarray
+    """``[M, 3] float32`` world centres."""
+    labels: np.ndarray
+    """``[M] uint16`` class 1..11."""
+    confidences: np.ndarray
+    """``[M] float32`` probability of the chosen class."""
+    voxel_size_m: float
+    """Edge of one voxel (for cube markers)."""
+
+    def __len__(self) -> int:
+        return len(self.labels)
 
 
 def occupied_from_probs(probs: Tensor, grid: VoxelGrid, min_confidence: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -206,6 +226,40 @@ class MappingPipeline:
         probs = splat_to_grid(gs, grid)
         c, lab, conf = occupied_from_probs(probs, grid, self.min_confidence)
         return c, lab, conf, grid
+
+    def map_voxels(self, mode: str = "splat") -> MapVoxels:
+        """The global map as occupied voxels: ``splat`` = the memory splatted on the local
+        voxel lattice (:meth:`global_map`); ``primitives`` = one voxel per stored Gaussian with
+        opacity >= :data:`PRIMITIVE_MIN_OPACITY` (label = most likely class)."""
+        if mode == "splat":
+            c, lab, conf, _ = self.global_map()
+            return MapVoxels(c, lab, conf, LOCAL_VOXEL_M)
+        if mode != "primitives":
+            raise ValueError(f"mode: expected one of {MAP_MODES}, got {mode!r}")
+        gs = self.memory.all()
+        if len(gs) == 0:
+            return self.empty_map(self.memory.voxel_size_m)
+        conf, lab = gs.sem_logits.softmax(-1).max(-1)
+        keep = gs.opacities >= PRIMITIVE_MIN_OPACITY
+        return MapVoxels(gs.means[keep].cpu().numpy().astype(np.float32), (lab[keep] + 1).cpu().numpy().astype(np.uint16), conf[keep].cpu().numpy().astype(np.float32), self.memory.voxel_size_m)
+
+    @staticmethod
+    def empty_map(voxel_size_m: float = LOCAL_VOXEL_M) -> MapVoxels:
+        return MapVoxels(np.zeros((0, 3), np.float32), np.zeros(0, np.uint16), np.zeros(0, np.float32), voxel_size_m)
+
+    @staticmethod
+    def gaussian_arrays(gs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(means [N, 3], scales [N, 3], rotations [N, 4] wxyz, labels [N] 1..11)`` of a
+        :class:`GaussianSet` (e.g. :attr:`FrameResult.gaussians`), numpy."""
+        return gs.means.cpu().numpy(), gs.scales.cpu().numpy(), gs.rotations.cpu().numpy(), (gs.sem_logits.argmax(-1) + 1).cpu().numpy()
+
+    @property
+    def num_primitives(self) -> int:
+        return len(self.memory)
+
+    @property
+    def memory_bytes(self) -> int:
+        return int(self.memory.nbytes())
 
     def save_map(self, path: str | Path) -> None:
         self.memory.save(path)

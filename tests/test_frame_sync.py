@@ -1,0 +1,265 @@
+"""FrameSync, the one sync policy of the node and ``tgsformer run``, driven with synthetic stamps
+through every outcome: ready, retry (once counted) until the pose arrives, retry then drop after
+``pose_wait_s``, stale / far-future against the clock, rate, keyframes, missing / mismatched
+depth and camera_info, queue bound, superseded frames, time jumps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from msg_conversions.poses import interpolate_pose
+from tgsformer_core.runtime.frame_sync import LEGACY_NAMES, FrameSync, FrameSyncConfig, Kind, Reason, rotation_angle_deg
+
+MS = 1_000_000
+S = 1_000_000_000
+HW = (120, 160)
+K = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+T0 = 1_000 * S  # a plausible clock value
+
+
+def pose(x: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[0, 3] = x
+    return T
+
+
+def make(**kw) -> FrameSync:
+    kw.setdefault("policy", "all")
+    return FrameSync(FrameSyncConfig(**kw), interpolate=interpolate_pose)
+
+
+def feed(sync: FrameSync, stamp: int, *, steady: int = 0, image=True, depth=True, info=True, T=None, depth_hw=HW, info_hw=HW):
+    out = []
+    if info:
+        sync.add_camera_info(stamp, K, info_hw)
+    if depth:
+        sync.add_depth(stamp, f"depth@{stamp}", depth_hw)
+    if T is not None:
+        sync.add_pose(stamp, T)
+    if image:
+        out = sync.add_image(stamp, f"image@{stamp}", HW, steady)
+    return out
+
+
+def kinds(decisions):
+    return [(d.kind, d.reason) for d in decisions]
+
+
+def ready(decisions):
+    assert decisions and decisions[-1].kind is Kind.READY, kinds(decisions)
+    return decisions[-1].frame
+
+
+def test_ready_carries_everything_the_frame_needs():
+    sync = make()
+    feed(sync, T0, T=pose(1.0))
+    fr = ready(sync.poll(T0, 0))
+    assert fr.stamp_ns == T0 and fr.image == f"image@{T0}" and fr.depth == f"depth@{T0}"
+    np.testing.assert_array_equal(fr.K, K)
+    np.testing.assert_array_equal(fr.T_world_cam, pose(1.0))
+    assert not fr.reset_map and len(sync) == 0
+    assert sync.poll(T0, 0) == []  # nothing pending: nothing to decide
+
+
+def test_retry_until_pose_arrives_is_counted_once_and_interpolates():
+    sync = make()
+    sync.add_pose(T0 - 50 * MS, pose(0.0))
+    feed(sync, T0, steady=0)  # image newer than every pose: its pose may be in flight
+    assert kinds(sync.poll(T0, 10 * MS)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert sync.poll(T0, 20 * MS) == []  # still waiting, not counted again
+    sync.add_pose(T0 + 50 * MS, pose(1.0))
+    fr = ready(sync.poll(T0, 30 * MS))
+    np.testing.assert_allclose(fr.T_world_cam[0, 3], 0.5)
+
+
+def test_retry_then_drop_after_pose_wait():
+    sync = make(pose_wait_s=0.5)
+    sync.add_pose(T0 - 500 * MS, pose(0.0))  # too far from the image for the fallback
+    feed(sync, T0, steady=0)
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert sync.poll(T0, 499 * MS) == []
+    d = sync.poll(T0, 500 * MS)
+    assert kinds(d) == [(Kind.DROP, Reason.NO_POSE)] and "pose_tolerance_s" in d[0].detail
+    assert len(sync) == 0
+
+
+def test_after_pose_wait_the_nearest_pose_within_tolerance_is_used():
+    sync = make(pose_wait_s=0.5, pose_tolerance_s=0.1)
+    sync.add_pose(T0 - 40 * MS, pose(2.0))
+    feed(sync, T0)
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    fr = ready(sync.poll(T0, 600 * MS))
+    np.testing.assert_array_equal(fr.T_world_cam, pose(2.0))
+
+
+def test_final_flush_decides_without_waiting():
+    sync = make()
+    feed(sync, T0)  # no pose at all
+    assert kinds(sync.poll(T0, 0, final=True)) == [(Kind.DROP, Reason.NO_POSE)]
+
+
+def test_stale_is_judged_against_the_clock_not_the_newest_stamp():
+    sync = make(stale_after_s=2.0)
+    feed(sync, T0, T=pose())
+    assert kinds(sync.poll(T0 + 3 * S, 0)) == [(Kind.DROP, Reason.STALE)]
+    feed(sync, T0, T=pose())
+    ready(sync.poll(T0 + 1 * S, 0))  # within stale_after_s
+    feed(sync, T0 + 10 * S, T=pose())
+    ready(sync.poll(None, 0))  # no clock yet (sim time before /clock): not judged
+
+
+def test_far_future_stamp_is_dropped_and_does_not_poison_later_frames():
+    sync = make(max_future_s=1.0, stale_after_s=2.0)
+    fifty_years = 50 * 365 * 24 * 3600 * S
+    feed(sync, T0 + fifty_years, T=pose())
+    assert kinds(sync.poll(T0, 0)) == [(Kind.DROP, Reason.FUTURE)]
+    for i in range(1, 4):  # later frames at the right time are all mapped
+        t = T0 + i * 100 * MS
+        feed(sync, t, T=pose(i))
+        sync.mapped(ready(sync.poll(t, 0)))
+    feed(sync, T0 + 1500 * MS, T=pose())  # 0.5 s ahead: within max_future_s
+    ready(sync.poll(T0 + 1000 * MS, 0))
+
+
+def test_over_rate_is_a_skip_not_a_drop():
+    sync = make(max_rate_hz=5.0)
+    feed(sync, T0, T=pose(0))
+    sync.mapped(ready(sync.poll(T0, 0)))
+    feed(sync, T0 + 100 * MS, T=pose(1))
+    d = sync.poll(T0 + 100 * MS, 0)
+    assert kinds(d) == [(Kind.SKIP, Reason.RATE)] and d[0].reason.is_skip and not d[0].reason.is_drop
+    feed(sync, T0 + 250 * MS, T=pose(2))
+    assert ready(sync.poll(T0 + 250 * MS, 0)).stamp_ns == T0 + 250 * MS
+    assert LEGACY_NAMES[Reason.RATE] == "dropped_over_rate"
+
+
+def test_depth_missing_waits_then_drops_and_mismatched_depth_is_dropped():
+    sync = make(sync_slop_s=0.02)
+    feed(sync, T0, depth=False, T=pose())
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    sync.add_depth(T0 + 50 * MS, "late depth", HW)  # outside sync_slop_s: no match
+    assert kinds(sync.poll(T0, 600 * MS)) == [(Kind.DROP, Reason.NO_DEPTH)]
+    feed(sync, T0 + 1 * S, T=pose(), depth_hw=(120, 120))  # another aspect ratio
+    assert kinds(sync.poll(T0 + 1 * S, 0)) == [(Kind.DROP, Reason.DEPTH_ASPECT)]
+    feed(sync, T0 + 2 * S, T=pose(), depth_hw=(60, 80))  # half size, same aspect: registered
+    assert ready(sync.poll(T0 + 2 * S, 0)).depth == f"depth@{T0 + 2 * S}"
+    feed(sync, T0 + 3 * S, T=pose(), depth=False)  # close enough (10 ms) within the slop
+    sync.add_depth(T0 + 3 * S + 10 * MS, "near depth", HW)
+    assert ready(sync.poll(T0 + 3 * S, 0)).depth == "near depth"
+
+
+def test_depth_not_needed_is_not_waited_for():
+    sync = make(needs_depth=False)
+    feed(sync, T0, depth=False, T=pose())
+    assert ready(sync.poll(T0, 0)).depth is None
+
+
+def test_camera_info_missing_or_of_another_size():
+    sync = make()
+    feed(sync, T0, info=False, T=pose())
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert kinds(sync.poll(T0, 600 * MS)) == [(Kind.DROP, Reason.NO_CAMERA_INFO)]
+    feed(sync, T0 + S, T=pose(), info_hw=(240, 320))
+    assert kinds(sync.poll(T0 + S, 0)) == [(Kind.DROP, Reason.SIZE_MISMATCH)]
+
+
+def test_queue_bound_drops_the_oldest():
+    sync = make(queue_size=2)
+    assert feed(sync, T0) == [] and feed(sync, T0 + MS) == []
+    out = feed(sync, T0 + 2 * MS)
+    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0
+    assert len(sync) == 2 and sync.max_queue_seen == 2
+
+
+def test_policy_all_maps_in_order_and_the_waiting_head_blocks():
+    sync = make(policy="all")
+    feed(sync, T0)  # no pose yet
+    feed(sync, T0 + 500 * MS, T=pose(1))  # ready, but behind the head
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    sync.add_pose(T0, pose(0))
+    assert ready(sync.poll(T0, 0)).stamp_ns == T0
+    assert ready(sync.poll(T0, 0)).stamp_ns == T0 + 500 * MS
+
+
+def test_policy_newest_skips_older_ready_frames_as_superseded():
+    sync = make(policy="newest", queue_size=8)
+    for i in range(3):
+        feed(sync, T0 + i * 100 * MS, T=pose(i))
+    d = sync.poll(T0 + 200 * MS, 0)
+    assert kinds(d) == [(Kind.SKIP, Reason.SUPERSEDED), (Kind.SKIP, Reason.SUPERSEDED), (Kind.READY, None)]
+    assert d[-1].frame.stamp_ns == T0 + 200 * MS and len(sync) == 0
+
+
+def test_policy_newest_takes_an_older_ready_frame_while_a_newer_one_waits():
+    sync = make(policy="newest")
+    feed(sync, T0, T=pose(0))
+    feed(sync, T0 + 100 * MS)  # its pose is not there yet
+    d = sync.poll(T0 + 100 * MS, 0)
+    assert kinds(d) == [(Kind.RETRY, Reason.RETRIED), (Kind.READY, None)] and d[-1].frame.stamp_ns == T0
+    sync.mapped(d[-1].frame)
+    sync.add_pose(T0 + 100 * MS, pose(1))
+    assert ready(sync.poll(T0 + 100 * MS, 0)).stamp_ns == T0 + 100 * MS
+
+
+def test_keyframes_by_translation_and_rotation():
+    sync = make(keyframe_min_translation_m=0.5, keyframe_min_rotation_deg=10.0)
+    feed(sync, T0, T=pose(0.0))
+    sync.mapped(ready(sync.poll(T0, 0)))  # the first frame is always a keyframe
+    feed(sync, T0 + S // 10, T=pose(0.1, 5.0))
+    d = sync.poll(T0 + S // 10, 0)
+    assert kinds(d) == [(Kind.SKIP, Reason.KEYFRAME)] and "0.100 m" in d[0].detail
+    feed(sync, T0 + 2 * S // 10, T=pose(0.6))
+    sync.mapped(ready(sync.poll(T0 + 2 * S // 10, 0)))  # moved far enough
+    feed(sync, T0 + 3 * S // 10, T=pose(0.6, 15.0))
+    ready(sync.poll(T0 + 3 * S // 10, 0))  # turned far enough
+    assert rotation_angle_deg(pose(0, 0)[:3, :3], pose(0, 170)[:3, :3]) == pytest.approx(170)
+
+
+def test_keyframes_off_by_default():
+    sync = make()
+    for i in range(3):
+        feed(sync, T0 + i * MS, T=pose(0.0))
+        sync.mapped(ready(sync.poll(T0 + i * MS, 0)))
+
+
+def test_time_jump_back_resets_the_map_and_clears_poses():
+    sync = make(time_jump_back_s=1.0, stale_after_s=100.0)
+    feed(sync, T0 + 60 * S, T=pose(0))
+    sync.mapped(ready(sync.poll(T0 + 60 * S, 0)))
+    assert sync.add_pose(T0 + 10 * S, pose(1)) is True  # 50 s back: the pose buffer starts over
+    assert len(sync.poses) == 1
+    feed(sync, T0 + 10 * S)
+    d = sync.poll(T0 + 10 * S, 0)
+    assert kinds(d) == [(Kind.READY, Reason.TIME_JUMP)] and d[-1].frame.reset_map
+    sync.mapped(d[-1].frame)
+    feed(sync, T0 + 10 * S + 500 * MS, T=pose(1))  # 0.5 s later: no jump
+    assert not ready(sync.poll(T0 + 11 * S, 0)).reset_map
+    sync.forget_mapped()  # after ~/reset nothing refers to the old map
+    feed(sync, T0, T=pose(1))
+    assert not ready(sync.poll(T0, 0)).reset_map
+
+
+def test_reconfigure_applies_at_run_time():
+    sync = make(max_rate_hz=0.0)
+    feed(sync, T0, T=pose())
+    sync.mapped(ready(sync.poll(T0, 0)))
+    sync.reconfigure(FrameSyncConfig(policy="all", max_rate_hz=1.0, pose_tolerance_s=0.3))
+    assert sync.poses.tolerance_ns == 300 * MS
+    feed(sync, T0 + 100 * MS, T=pose())
+    assert kinds(sync.poll(T0 + 100 * MS, 0)) == [(Kind.SKIP, Reason.RATE)]
+
+
+@pytest.mark.parametrize("field,value", [("stale_after_s", float("inf")), ("sync_slop_s", 1e300 * 1e10), ("pose_wait_s", float("nan")), ("max_rate_hz", -1.0), ("queue_size", 0), ("policy", "oldest")])
+def test_config_refuses_non_finite_and_out_of_domain_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        FrameSyncConfig(**{field: value})
+
+
+def test_reason_names_are_unique_and_classified():
+    values = [r.value for r in Reason]
+    assert len(values) == len(set(values))
+    assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT}
+    assert {r for r in Reason if r.is_skip} == {Reason.RATE, Reason.SUPERSEDED, Reason.KEYFRAME}

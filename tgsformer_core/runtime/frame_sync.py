@@ -1,0 +1,393 @@
+"""One frame-sync policy for the node and ``tgsformer run``: image / depth / camera_info / pose in,
+"ready" / "retry later" / "drop (reason)" / "skip (reason)" out.
+
+Pure Python (no ROS, no torch): the node feeds it from its subscription callbacks and polls it
+from its worker; ``bags/run.py`` feeds it the bag in log-time order and polls after every message.
+Both therefore make the same decisions and count them under the same names (:class:`Reason`).
+
+Two clocks, both passed in by the caller:
+
+- ``now_ns``: the node's clock (ROS time: sim time from ``/clock`` or wall time; the bag's log
+  time offline). Staleness and far-future stamps are judged against it, never against the
+  largest stamp seen (one far-future stamp must not make every later frame stale). ``None`` or
+  ``<= 0`` means "no clock yet" (sim time before the first ``/clock``): those checks are skipped.
+- ``steady_ns``: a monotonic clock for "how long has this image waited" (``pose_wait_s``);
+  the bag's log time offline.
+
+Outcomes, in the order they are checked for each pending image:
+
+1. ``dropped_future``: stamped more than ``max_future_s`` after ``now``.
+2. ``dropped_stale``: older than ``now`` by more than ``stale_after_s``.
+3. ``skipped_rate``: within ``1 / max_rate_hz`` of the last mapped frame (policy, not a loss).
+4. camera_info (nearest within ``sync_slop_s``, else the newest) missing -> wait, then
+   ``dropped_no_camera_info``; its size differs from the image -> ``dropped_size_mismatch``.
+5. depth (when needed) within ``sync_slop_s`` missing -> wait, then ``dropped_no_depth``; not
+   the colour image's aspect ratio -> ``dropped_depth_aspect``.
+6. pose (interpolated, :class:`~tgsformer_core.runtime.pose_buffer.PoseBuffer`) not there yet
+   -> wait up to ``pose_wait_s`` (counted once as ``retried``), then the nearest pose within
+   tolerance or ``dropped_no_pose``.
+7. ``skipped_keyframe``: the camera moved less than ``keyframe_min_translation_m`` and turned less
+   than ``keyframe_min_rotation_deg`` since the last mapped frame (both 0 = off, the default).
+8. ready. With ``policy="newest"`` the newest ready image is taken and every older pending one is
+   ``skipped_superseded`` (the worker is slower than the camera: keep the map fresh, latency does
+   not grow with the queue); with ``policy="all"`` images are taken in arrival order, the head
+   waiting for its inputs blocks the others (every frame mapped, as ``tgsformer run`` does).
+
+A ready frame whose stamp is more than ``time_jump_back_s`` before the last mapped one carries
+``reset_map=True`` (a looped bag); a pose that far back clears the pose buffer. The caller maps
+the frame and then calls :meth:`FrameSync.mapped` (rate limit, keyframes and jumps refer to it).
+Images beyond ``queue_size`` are ``dropped_queue_full`` (oldest first).
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tgsformer_core.runtime.pose_buffer import Interpolate, Lookup, PoseBuffer, nearest_within
+
+
+class Reason(str, enum.Enum):
+    """Every name a frame-sync decision is counted under (the diagnostics keys)."""
+
+    # drops: the frame could not be mapped
+    FUTURE = "dropped_future"
+    STALE = "dropped_stale"
+    QUEUE_FULL = "dropped_queue_full"
+    NO_CAMERA_INFO = "dropped_no_camera_info"
+    NO_DEPTH = "dropped_no_depth"
+    NO_POSE = "dropped_no_pose"
+    SIZE_MISMATCH = "dropped_size_mismatch"
+    DEPTH_ASPECT = "dropped_depth_aspect"
+    # skips: left out on purpose, by policy
+    RATE = "skipped_rate"
+    SUPERSEDED = "skipped_superseded"
+    KEYFRAME = "skipped_keyframe"
+    # neither: an image that had to wait (counted once per image), a map reset on a jump back
+    RETRIED = "retried"
+    TIME_JUMP = "time_jump_resets"
+
+    @property
+    def is_drop(self) -> bool:
+        return self.value.startswith("dropped_")
+
+    @property
+    def is_skip(self) -> bool:
+        return self.value.startswith("skipped_")
+
+
+LEGACY_NAMES = {Reason.RATE: "dropped_over_rate"}
+"""Counter names of 0.1 kept readable in the diagnostics (same value; not counted as a drop)."""
+
+POLICIES = ("newest", "all")
+
+
+class Kind(enum.Enum):
+    READY = "ready"
+    RETRY = "retry"
+    DROP = "drop"
+    SKIP = "skip"
+
+
+@dataclass
+class FrameSyncConfig:
+    """The sync policy's knobs (the node's parameters of the same names; times in seconds)."""
+
+    policy: str = "newest"
+    """``newest``: map the newest ready image, skip older ones; ``all``: every image in order."""
+    queue_size: int = 4
+    """Pending images kept (oldest dropped beyond it)."""
+    max_rate_hz: float = 0.0
+    """Map at most this many frames per second (0 = no limit)."""
+    stale_after_s: float = 2.0
+    """Drop an image older than the clock by more than this."""
+    max_future_s: float = 1.0
+    """Drop an image stamped more than this after the clock."""
+    pose_tolerance_s: float = 0.1
+    pose_wait_s: float = 0.5
+    """How long (steady clock) an image waits for its pose / depth / camera_info."""
+    pose_buffer_s: float = 10.0
+    sync_slop_s: float = 0.02
+    """Max stamp difference between image, depth and camera_info of one frame."""
+    time_jump_back_s: float = 1.0
+    keyframe_min_translation_m: float = 0.0
+    keyframe_min_rotation_deg: float = 0.0
+    needs_depth: bool = True
+    """The model's depth prior is the sensor: an image without depth cannot be mapped."""
+    side_buffer: int = 32
+    """Depth images and camera_infos kept for matching."""
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy: expected one of {POLICIES}, got {self.policy!r}")
+        for name in ("max_rate_hz", "stale_after_s", "max_future_s", "pose_tolerance_s", "pose_wait_s", "pose_buffer_s", "sync_slop_s", "time_jump_back_s", "keyframe_min_translation_m", "keyframe_min_rotation_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
+        if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
+            raise ValueError(f"queue_size: expected an integer >= 1, got {self.queue_size!r}")
+
+
+def _ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+@dataclass
+class SyncedFrame:
+    """One image with everything it needs, ready to map."""
+
+    stamp_ns: int
+    image: Any
+    """The caller's image payload (a message, an array), untouched."""
+    image_hw: tuple[int, int]
+    K: np.ndarray
+    """``[3, 3]`` intrinsics of the image (from the matched camera_info)."""
+    T_world_cam: np.ndarray
+    """``[4, 4]`` camera optical frame -> map."""
+    depth: Any | None
+    """The caller's depth payload, or None when the model does not need depth."""
+    received_steady_ns: int
+    reset_map: bool = False
+    """The stamp jumped back by more than ``time_jump_back_s``: reset the map first."""
+
+
+@dataclass
+class Decision:
+    kind: Kind
+    stamp_ns: int
+    reason: Reason | None = None
+    """Why (for DROP / SKIP; ``RETRIED`` for a first retry)."""
+    detail: str = ""
+    """A human-readable explanation (for the log)."""
+    frame: SyncedFrame | None = None
+    """Set when ``kind`` is READY."""
+
+
+@dataclass
+class _Pending:
+    stamp_ns: int
+    payload: Any
+    hw: tuple[int, int]
+    received_steady_ns: int
+    first_try_steady_ns: int | None = None
+    retried: bool = False
+
+
+@dataclass
+class _Info:
+    stamp_ns: int
+    K: np.ndarray
+    hw: tuple[int, int]
+
+
+@dataclass
+class _Depth:
+    stamp_ns: int
+    payload: Any
+    hw: tuple[int, int]
+
+
+@dataclass
+class _Mapped:
+    stamp_ns: int
+    T_world_cam: np.ndarray
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle of the relative rotation ``R_a^T R_b`` (``[3, 3]`` each), degrees in [0, 180]."""
+    c = (float(np.trace(np.asarray(R_a).T @ np.asarray(R_b))) - 1.0) / 2.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
+class FrameSync:
+    """Pairs images with depth, camera_info and pose; decides what to map (see the module doc).
+
+    Thread-safe: ``add_*`` may be called from callback threads while one worker polls.
+
+    Args:
+        config: the policy.
+        interpolate: SE(3) interpolation for the pose buffer (``msg_conversions.poses.interpolate_pose``).
+    """
+
+    def __init__(self, config: FrameSyncConfig, *, interpolate: Interpolate) -> None:
+        self._lock = threading.Lock()
+        self.config = config
+        self._images: collections.deque[_Pending] = collections.deque()
+        self._depths: collections.deque[_Depth] = collections.deque(maxlen=config.side_buffer)
+        self._infos: collections.deque[_Info] = collections.deque(maxlen=config.side_buffer)
+        self.poses = PoseBuffer(_ns(config.pose_buffer_s), _ns(config.pose_tolerance_s), interpolate=interpolate)
+        self._last: _Mapped | None = None
+        self.max_queue_seen = 0
+
+    # ------------------------------------------------------------------ configuration
+
+    def reconfigure(self, config: FrameSyncConfig) -> None:
+        """Apply a new policy (run-time parameter change); pending inputs are kept."""
+        with self._lock:
+            self.config = config
+            self.poses.tolerance_ns = _ns(config.pose_tolerance_s)
+            self.poses.max_age_ns = _ns(config.pose_buffer_s)
+
+    def forget_mapped(self) -> None:
+        """Forget the last mapped frame (after a map reset: no rate / keyframe / jump reference)."""
+        with self._lock:
+            self._last = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def add_image(self, stamp_ns: int, payload: Any, hw: tuple[int, int], steady_ns: int) -> list[Decision]:
+        """Queue an image (``hw`` = its height, width); returns the images dropped for room."""
+        out = []
+        with self._lock:
+            self._images.append(_Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns)))
+            while len(self._images) > self.config.queue_size:
+                old = self._images.popleft()
+                out.append(Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, f"input queue full ({self.config.queue_size}): the worker is slower than the images arrive; the oldest is dropped"))
+            self.max_queue_seen = max(self.max_queue_seen, len(self._images))
+        return out
+
+    def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int]) -> None:
+        with self._lock:
+            self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1]))))
+
+    def add_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int]) -> None:
+        with self._lock:
+            self._infos.append(_Info(int(stamp_ns), np.asarray(K), (int(hw[0]), int(hw[1]))))
+
+    def add_pose(self, stamp_ns: int, T_world_cam: np.ndarray) -> bool:
+        """Buffer a pose; a stamp more than ``time_jump_back_s`` before the newest clears the
+        buffer first (a looped bag). Returns True when it did."""
+        with self._lock:
+            newest = self.poses.newest_ns
+            jumped = newest is not None and stamp_ns < newest - _ns(self.config.time_jump_back_s)
+            if jumped:
+                self.poses.clear()
+            self.poses.add(int(stamp_ns), T_world_cam)
+            return jumped
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    @property
+    def queue_len(self) -> int:
+        return len(self._images)
+
+    # ------------------------------------------------------------------ decisions
+
+    def poll(self, now_ns: int | None, steady_ns: int, final: bool = False) -> list[Decision]:
+        """Decide what can be decided now: every drop / skip / first retry, then at most one
+        READY decision, always last. ``final``: no more input will come (end of a bag): nothing
+        waits any longer."""
+        with self._lock:
+            if self.config.policy == "all":
+                return self._poll_in_order(now_ns, steady_ns, final)
+            return self._poll_newest(now_ns, steady_ns, final)
+
+    def mapped(self, frame: SyncedFrame) -> None:
+        """The caller mapped ``frame``: it is the reference for rate, keyframes and jumps."""
+        with self._lock:
+            self._last = _Mapped(frame.stamp_ns, np.asarray(frame.T_world_cam))
+
+    def _poll_in_order(self, now_ns: int | None, steady_ns: int, final: bool) -> list[Decision]:
+        out: list[Decision] = []
+        while self._images:
+            item = self._images[0]
+            d = self._evaluate(item, now_ns, steady_ns, final)
+            if d.kind is Kind.RETRY:
+                if d.reason is not None:
+                    out.append(d)
+                return out
+            self._images.popleft()
+            out.append(d)
+            if d.kind is Kind.READY:
+                return out
+        return out
+
+    def _poll_newest(self, now_ns: int | None, steady_ns: int, final: bool) -> list[Decision]:
+        out: list[Decision] = []
+        verdicts = [(item, self._evaluate(item, now_ns, steady_ns, final)) for item in self._images]
+        ready_at = max((i for i, (_, d) in enumerate(verdicts) if d.kind is Kind.READY), default=None)
+        keep: collections.deque[_Pending] = collections.deque()
+        for i, (item, d) in enumerate(verdicts):
+            if ready_at is not None and i < ready_at and d.kind in (Kind.READY, Kind.RETRY):
+                out.append(Decision(Kind.SKIP, item.stamp_ns, Reason.SUPERSEDED, "a newer frame was ready: the worker is slower than the camera, so the newest frame is mapped and older ones are skipped"))
+            elif d.kind is Kind.RETRY:
+                if d.reason is not None:
+                    out.append(d)
+                keep.append(item)
+            elif i != ready_at:
+                out.append(d)
+        self._images = keep
+        if ready_at is not None:
+            out.append(verdicts[ready_at][1])
+        return out
+
+    def _nearest(self, buf, stamp_ns: int):
+        best = min(buf, key=lambda it: abs(it.stamp_ns - stamp_ns), default=None)
+        if best is None or abs(best.stamp_ns - stamp_ns) > _ns(self.config.sync_slop_s):
+            return None
+        return best
+
+    def _evaluate(self, item: _Pending, now_ns: int | None, steady_ns: int, final: bool) -> Decision:
+        """The verdict for one pending image (does not remove it)."""
+        cfg = self.config
+        stamp = item.stamp_ns
+        if item.first_try_steady_ns is None:
+            item.first_try_steady_ns = steady_ns
+        timed_out = final or steady_ns - item.first_try_steady_ns >= _ns(cfg.pose_wait_s)
+        if now_ns is not None and now_ns > 0:
+            if stamp - now_ns > _ns(cfg.max_future_s):
+                return Decision(Kind.DROP, stamp, Reason.FUTURE, f"image stamped {(stamp - now_ns) / 1e9:.3g} s after the node's clock (max_future_s={cfg.max_future_s})")
+            if now_ns - stamp > _ns(cfg.stale_after_s):
+                return Decision(Kind.DROP, stamp, Reason.STALE, f"image is {(now_ns - stamp) / 1e9:.3g} s older than the node's clock (stale_after_s={cfg.stale_after_s}; replaying a bag? use_sim_time with /clock)")
+        last = self._last
+        if cfg.max_rate_hz > 0 and last is not None and 0 <= stamp - last.stamp_ns < int(1e9 / cfg.max_rate_hz):
+            return Decision(Kind.SKIP, stamp, Reason.RATE, f"max_rate_hz={cfg.max_rate_hz}")
+        missing: tuple[Reason, str] | None = None
+        info = self._nearest(self._infos, stamp) or (self._infos[-1] if self._infos else None)
+        depth = None
+        if info is None:
+            missing = (Reason.NO_CAMERA_INFO, "no camera_info received yet: images wait, then are dropped")
+        elif info.hw != item.hw:
+            return Decision(Kind.DROP, stamp, Reason.SIZE_MISMATCH, f"image is {item.hw[1]}x{item.hw[0]} but camera_info says {info.hw[1]}x{info.hw[0]}")
+        elif cfg.needs_depth:
+            depth = self._nearest(self._depths, stamp)
+            if depth is None:
+                missing = (Reason.NO_DEPTH, f"no depth image within sync_slop_s={cfg.sync_slop_s} of the colour image (the model's depth prior is 'sensor')")
+            elif depth.hw[0] * item.hw[1] != depth.hw[1] * item.hw[0]:
+                return Decision(Kind.DROP, stamp, Reason.DEPTH_ASPECT, f"depth {depth.hw[1]}x{depth.hw[0]} is not registered to the {item.hw[1]}x{item.hw[0]} colour image (different aspect)")
+        T = None
+        if missing is None:
+            res = self.poses.lookup(stamp)
+            if res.status is Lookup.OK:
+                T = res.T_world_cam
+            elif not timed_out:
+                missing = (Reason.NO_POSE, "")  # retry: the bracketing pose may still be in flight
+            elif res.status is Lookup.RETRY:
+                T = nearest_within(self.poses, stamp)
+                if T is None:
+                    missing = (Reason.NO_POSE, f"no pose within pose_tolerance_s={cfg.pose_tolerance_s} of image stamps after waiting pose_wait_s={cfg.pose_wait_s}: check the pose topic and stamps")
+            else:
+                missing = (Reason.NO_POSE, f"no pose for image stamp ({res.status.value}): poses must bracket image stamps within pose_tolerance_s={cfg.pose_tolerance_s}")
+        if missing is not None:
+            if timed_out:
+                return Decision(Kind.DROP, stamp, missing[0], missing[1])
+            first = not item.retried
+            item.retried = True
+            return Decision(Kind.RETRY, stamp, Reason.RETRIED if first else None)
+        jump = last is not None and stamp < last.stamp_ns - _ns(cfg.time_jump_back_s)
+        if not jump and last is not None and (cfg.keyframe_min_translation_m > 0 or cfg.keyframe_min_rotation_deg > 0):
+            moved = float(np.linalg.norm(T[:3, 3] - last.T_world_cam[:3, 3]))
+            turned = rotation_angle_deg(last.T_world_cam[:3, :3], T[:3, :3])
+            far = cfg.keyframe_min_translation_m > 0 and moved >= cfg.keyframe_min_translation_m
+            rotated = cfg.keyframe_min_rotation_deg > 0 and turned >= cfg.keyframe_min_rotation_deg
+            if not (far or rotated):
+                return Decision(Kind.SKIP, stamp, Reason.KEYFRAME, f"camera moved {moved:.3f} m and turned {turned:.2f} deg since the last mapped frame (keyframe_min_translation_m={cfg.keyframe_min_translation_m}, keyframe_min_rotation_deg={cfg.keyframe_min_rotation_deg})")
+        frame = SyncedFrame(stamp, item.payload, item.hw, info.K, T, depth.payload if depth is not None else None, item.received_steady_ns, reset_map=jump)
+        return Decision(Kind.READY, stamp, Reason.TIME_JUMP if jump else None, "time went backwards (a looped bag?): the map is reset" if jump else "", frame)
