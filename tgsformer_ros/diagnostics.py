@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tgsformer_core.runtime.frame_sync import LEGACY_NAMES
+from tgsformer_core.runtime.frame_sync import LEGACY_NAMES, Reason
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 """``diagnostic_msgs/DiagnosticStatus`` levels (byte values)."""
@@ -172,6 +172,8 @@ class Health:
             **{f"received_{name}": counts.get(f"received_{name}", 0) for name in INPUTS},
             **(extra or {}),
         }
+        for r in Reason:  # every sync outcome, zeros included, so a user sees what exists
+            values[r.value] = counts.get(r.value, 0)
         for k, v in counts.items():
             if k != "processed" and k not in values:
                 values[k] = v
