@@ -47,7 +47,7 @@ def domain():
 
 def test_startup_with_a_bad_parameter_prints_the_real_reason(domain):
     for param, words in (("stale_after_s:=inf", ("stale_after_s", "finite")), ("queue_size:=0", ("queue_size", "[1, 1000]")), ("frame_policy:=oldest", ("frame_policy", "must be one of"))):
-        out = subprocess.run(mapper_cmd(param), capture_output=True, text=True, timeout=120, env=dict(os.environ, ROS_DOMAIN_ID=domain))
+        out = subprocess.run(mapper_cmd(param), check=False, capture_output=True, text=True, timeout=120, env=dict(os.environ, ROS_DOMAIN_ID=domain))
         text = out.stdout + out.stderr
         assert out.returncode == 2, (param, out.returncode, text)
         assert "mapper: cannot start: parameter" in text and all(w in text for w in words), (param, text)

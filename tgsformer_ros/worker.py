@@ -10,7 +10,7 @@ frame never stops the mapping. Should the thread still die (a ``BaseException``,
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 
 class Worker:

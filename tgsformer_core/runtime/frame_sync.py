@@ -135,7 +135,7 @@ class FrameSyncConfig:
 
 
 def _ns(seconds: float) -> int:
-    return int(round(seconds * 1e9))
+    return round(seconds * 1e9)
 
 
 @dataclass
