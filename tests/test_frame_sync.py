@@ -263,3 +263,26 @@ def test_reason_names_are_unique_and_classified():
     assert len(values) == len(set(values))
     assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT}
     assert {r for r in Reason if r.is_skip} == {Reason.RATE, Reason.SUPERSEDED, Reason.KEYFRAME}
+
+
+def test_tgsformer_run_decides_with_the_same_policy_and_names(tmp_path):
+    """``tgsformer run`` goes through FrameSync: a rate limit skips frames under the node's name."""
+    import torch
+
+    from bags.convert import convert_sequence
+    from bags.run import offline_sync_config, run_bag
+    from tgsformer_core.data.synthetic import generate_dataset
+    from tgsformer_core.models.config import load_preset
+    from tgsformer_core.models.tgsformer import TGSFormer
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+    generate_dataset(tmp_path / "d", 0, 1, frames_per_scene=3, image_hw=(120, 160), seed=5, workers=1, progress=False)
+    pkl = sorted((tmp_path / "d" / "scene_occ" / "global_occ_package").glob("*.pkl"))[0]
+    convert_sequence(pkl, tmp_path / "bag", fps=5.0, progress=False)
+    torch.manual_seed(0)
+    pipeline = MappingPipeline(TGSFormer(load_preset("tiny")).eval())
+    cfg = offline_sync_config(needs_depth=True)
+    assert cfg.policy == "all" and cfg.max_rate_hz == 0
+    cfg.max_rate_hz = 1.0  # 5 fps bag: the 2nd and 3rd frame are within 1 s of the first
+    rep = run_bag(tmp_path / "bag", pipeline=pipeline, progress=False, sync_config=cfg)
+    assert rep.frames == 1 and rep.skipped == {Reason.RATE.value: 2}

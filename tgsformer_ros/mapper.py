@@ -126,7 +126,8 @@ class MapperNode(Node):
         return cfg
 
     def _register_parameter_callbacks(self) -> None:
-        self.add_pre_set_parameters_callback(self._coerce_parameters)
+        if hasattr(self, "add_pre_set_parameters_callback"):  # rclpy >= Iron (Jazzy 7.1.6 has it)
+            self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
