@@ -15,12 +15,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _ros_fixtures import spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -75,31 +75,8 @@ def mapper(domain, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("faults_tester", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    t = threading.Thread(target=ex.spin, daemon=True)
-    t.start()
-    yield node
-    ex.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=ctx)
-
-
-def wait_for(pred, timeout, proc=None, what=""):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"mapper exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    return False
+    with spun_node("faults_tester") as (node, _):
+        yield node
 
 
 class Harness:

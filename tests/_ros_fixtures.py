@@ -1,0 +1,41 @@
+"""Helpers shared by the tests that talk to a mapper process over real DDS."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+
+def wait_for(pred: Callable[[], bool], timeout: float, proc=None, what: str = "") -> bool:
+    """Poll ``pred`` every 50 ms for ``timeout`` s; fail at once if ``proc`` (the mapper) exits."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return True
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"mapper exited with {proc.returncode} while waiting for {what}")
+        time.sleep(0.05)
+    return False
+
+
+@contextlib.contextmanager
+def spun_node(name: str) -> Iterator[tuple[object, object]]:
+    """An rclpy node in its own context, spun by a background executor: ``(node, context)``."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node(name, context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    t = threading.Thread(target=ex.spin, daemon=True)
+    t.start()
+    try:
+        yield node, ctx
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
