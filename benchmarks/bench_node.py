@@ -5,7 +5,7 @@ worker time p50, final memory size, and the largest input queue seen (it must ne
 ``queue_size``). The node runs in its own process with the default parameters (shipped model)
 unless ``--checkpoint`` is given.
 
-    python benchmarks/bench_node.py [--frames 30] [--fps 10] [--rates 1,2,5]
+    python benchmarks/bench_node.py [--frames 30] [--fps 10] [--rates 1,2,5] [--policies newest,all]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path) -> dict:
+def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path, frame_policy: str = "newest") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -32,12 +32,12 @@ def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_
     from bags.play import BagPlayer
     from tgsformer_ros.demo import REMAPS
 
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", "__node:=bench_mapper", "-p", "use_sim_time:=true", "-p", f"queue_size:={queue_size}", "-p", "diagnostics_period_s:=0.25", "-p", "map_publish_period_s:=2.0"]
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", "__node:=bench_mapper", "-p", "use_sim_time:=true", "-p", f"queue_size:={queue_size}", "-p", "diagnostics_period_s:=0.25", "-p", "map_publish_period_s:=2.0", "-p", f"frame_policy:={frame_policy}"]
     if checkpoint:
         cmd += ["-p", f"checkpoint:={checkpoint}"]
     for k, v in REMAPS.items():
         cmd += ["-r", f"{k}:={v}"]
-    proc = subprocess.Popen(cmd, stdout=(work / f"mapper_{rate}.log").open("w"), stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(cmd, stdout=(work / f"mapper_{frame_policy}_{rate}.log").open("w"), stderr=subprocess.STDOUT)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("bench_node_player", context=ctx)
@@ -63,8 +63,11 @@ def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_
         time.sleep(0.6)
         return {
             "rate": rate,
+            "policy": frame_policy,
             "processed": int(get("frames_processed")),
             "dropped": int(get("frames_dropped")),
+            "skipped": int(get("frames_skipped")),
+            "reasons": ", ".join(f"{k} {int(float(v))}" for k, v in sorted(vals.items()) if k.startswith(("dropped_", "skipped_")) and k != "dropped_over_rate" and float(v) > 0) or "-",
             "lat50": get("latency_p50_ms"),
             "lat95": get("latency_p95_ms"),
             "work50": get("worker_p50_ms"),
@@ -92,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="1,2,5")
     p.add_argument("--queue-size", type=int, default=4)
     p.add_argument("--checkpoint", default=None)
+    p.add_argument("--policies", default="newest", help="frame_policy values to compare, e.g. newest,all")
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 90 + 5))
     from tgsformer_ros.demo import make_demo_bag
@@ -101,12 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         bag, _ = make_demo_bag(work, seed=31, frames=args.frames, fps=args.fps)
-        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work) for r in args.rates.split(",")]
+        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work, pol) for pol in args.policies.split(",") for r in args.rates.split(",")]
     print(f"machine: {platform.machine()} cpu_count={os.cpu_count()} torch={torch.__version__}; bag: {args.frames} frames at {args.fps:g} Hz; queue_size {args.queue_size}")
-    print("| replay rate | input rate (Hz) | processed | dropped | latency p50 (ms) | latency p95 (ms) | worker p50 (ms) | memory (Gaussians) | memory (MiB) | max queue / bound |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| frame_policy | replay rate | input rate (Hz) | processed | dropped | skipped (policy) | latency p50 (ms) | latency p95 (ms) | worker p50 (ms) | memory (Gaussians) | memory (MiB) | max queue / bound | by reason |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
-        print(f"| {r['rate']:g}x | {args.fps * r['rate']:g} | {r['processed']} | {r['dropped']} | {r['lat50']:.0f} | {r['lat95']:.0f} | {r['work50']:.0f} | {r['mem']} | {r['mem_mb']:.2f} | {r['max_queue']} / {r['queue_size']} |")
+        print(f"| {r['policy']} | {r['rate']:g}x | {args.fps * r['rate']:g} | {r['processed']} | {r['dropped']} | {r['skipped']} | {r['lat50']:.0f} | {r['lat95']:.0f} | {r['work50']:.0f} | {r['mem']} | {r['mem_mb']:.2f} | {r['max_queue']} / {r['queue_size']} | {r['reasons']} |")
     ok = all(r["max_queue"] <= r["queue_size"] for r in rows)
     print(f"queue bound respected: {'yes' if ok else 'NO'}")
     return 0 if ok else 1

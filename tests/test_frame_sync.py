@@ -168,10 +168,23 @@ def test_camera_info_missing_or_of_another_size():
 
 def test_queue_bound_drops_the_oldest():
     sync = make(queue_size=2)
-    assert feed(sync, T0) == [] and feed(sync, T0 + MS) == []
+    assert feed(sync, T0, T=pose()) == [] and feed(sync, T0 + MS) == []
     out = feed(sync, T0 + 2 * MS)
-    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0
+    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0  # policy all: a loss
     assert len(sync) == 2 and sync.max_queue_seen == 2
+
+
+def test_queue_bound_with_policy_newest_names_why_the_oldest_left():
+    sync = make(policy="newest", queue_size=1)
+    feed(sync, T0, T=pose())  # complete: a newer frame supersedes it
+    out = feed(sync, T0 + 100 * MS)
+    assert kinds(out) == [(Kind.SKIP, Reason.SUPERSEDED)] and out[0].stamp_ns == T0
+    out = feed(sync, T0 + 200 * MS)  # the one before still waits for its pose: a real loss
+    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0 + 100 * MS
+    out = feed(sync, T0 + 300 * MS, T=pose(), info_hw=(240, 320))
+    assert kinds(out) == [(Kind.SKIP, Reason.SUPERSEDED)]  # T0+200 ms got its pose meanwhile
+    out = feed(sync, T0 + 400 * MS, info=False)
+    assert kinds(out) == [(Kind.DROP, Reason.SIZE_MISMATCH)]  # it could never have been mapped
 
 
 def test_policy_all_maps_in_order_and_the_waiting_head_blocks():

@@ -36,7 +36,9 @@ Outcomes, in the order they are checked for each pending image:
 A ready frame whose stamp is more than ``time_jump_back_s`` before the last mapped one carries
 ``reset_map=True`` (a looped bag); a pose that far back clears the pose buffer. The caller maps
 the frame and then calls :meth:`FrameSync.mapped` (rate limit, keyframes and jumps refer to it).
-Images beyond ``queue_size`` are ``dropped_queue_full`` (oldest first).
+Images beyond ``queue_size`` leave oldest first: ``dropped_queue_full`` with ``policy="all"``;
+with ``policy="newest"`` one that had everything it needs is ``skipped_superseded`` (a newer
+frame replaces it), one still waiting for its inputs ``dropped_queue_full``.
 """
 
 from __future__ import annotations
@@ -247,10 +249,25 @@ class FrameSync:
         with self._lock:
             self._images.append(_Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns)))
             while len(self._images) > self.config.queue_size:
-                old = self._images.popleft()
-                out.append(Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, f"input queue full ({self.config.queue_size}): the worker is slower than the images arrive; the oldest is dropped"))
+                out.append(self._evict(self._images.popleft(), int(steady_ns)))
             self.max_queue_seen = max(self.max_queue_seen, len(self._images))
         return out
+
+    def _evict(self, old: _Pending, steady_ns: int) -> Decision:
+        """The oldest image leaves a full queue. With ``policy="all"`` that is a loss
+        (``dropped_queue_full``). With ``policy="newest"`` it is judged as it stands: had it
+        everything it needs, a newer image supersedes it (``skipped_superseded``, the policy);
+        a frame that could never be mapped keeps its reason (``dropped_size_mismatch``, a skip
+        by rate / keyframe, ...); one still waiting for its inputs is ``dropped_queue_full``."""
+        full = f"input queue full ({self.config.queue_size}): the worker is slower than the images arrive; the oldest is dropped"
+        if self.config.policy == "all":
+            return Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, full)
+        d = self._evaluate(old, None, steady_ns, final=False)
+        if d.kind is Kind.READY:
+            return Decision(Kind.SKIP, old.stamp_ns, Reason.SUPERSEDED, "the queue is full of newer frames: the worker is slower than the camera, so the newest frames are kept")
+        if d.kind is Kind.RETRY:
+            return Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, full)
+        return d
 
     def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int]) -> None:
         with self._lock:
