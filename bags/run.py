@@ -4,10 +4,13 @@ Works on any rosbag2 bag with a colour image, its camera_info and a pose: topic 
 the flags or are detected by message type (``detect_topics``); colour is ``sensor_msgs/Image``
 (rgb8 / bgr8 / rgba8 / bgra8 / mono8) or ``CompressedImage`` (JPEG / PNG), depth ``Image``
 (16UC1 / 32FC1) or ``compressedDepth``; poses PoseStamped, PoseWithCovarianceStamped, Odometry
-or TransformStamped. Reads the bag in log-time order, pairs each colour image with its depth (same stamp within
-``slop``), camera_info and pose (SE(3) interpolation, as the node does), and feeds every frame
-to the same :class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs, with no drops: the
-result is deterministic and is what the node publishes when it keeps up. When the bag was
+or TransformStamped. Reads the bag in log-time order and pairs each colour image with its depth,
+camera_info and pose (SE(3) interpolation) through the node's own
+:class:`~tgsformer_core.runtime.frame_sync.FrameSync` (the bag's log time as its clock, every
+frame in order: ``policy="all"``), then feeds every frame to the same
+:class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs: the result is
+deterministic and is what the node publishes when it keeps up, and what cannot be paired is
+counted under the node's names (``dropped_no_pose``, ...). When the bag was
 converted from a dataset with ground truth (``/tgsformer/meta``), the final map is scored with
 the embodied protocol (global grid, voxels observed at least once); otherwise the summary says
 ``"ground_truth": "no ground truth in this bag"`` and nothing is scored.
@@ -21,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
@@ -35,6 +38,8 @@ AUTO = "auto"
 NO_GROUND_TRUTH = "no ground truth in this bag"
 
 _IMAGE_TYPES = (T.IMAGE_TYPE, T.COMPRESSED_IMAGE_TYPE)
+if TYPE_CHECKING:
+    from tgsformer_core.runtime.frame_sync import FrameSyncConfig
 
 
 @dataclass
@@ -52,6 +57,8 @@ class RunReport:
     """What the map was scored against (the meta's ``gt`` kind), or why it was not."""
     topics: dict[str, str | None] = field(default_factory=dict)
     """The topics read: image, depth (None: not used), camera_info, pose."""
+    time_jump_resets: int = 0
+    """Map resets because the stamps jumped back (a looped bag), as the node does."""
     occupancy: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     """stamp_ns -> ``{centers, labels, confidences}`` of each frame's local occupancy."""
 
@@ -68,6 +75,8 @@ class RunReport:
             "topics": dict(self.topics),
             "ground_truth": self.ground_truth,
         }
+        if self.time_jump_resets:
+            out["time_jump_resets"] = self.time_jump_resets
         if self.metrics is not None:
             out["iou"] = round(100 * self.metrics["iou"], 2)
             out["miou"] = round(100 * self.metrics["miou"], 2)
@@ -83,6 +92,16 @@ class BagFrame:
     K: np.ndarray
     T_world_cam: np.ndarray
     depth_m: np.ndarray | None
+    reset_map: bool = False
+    """The stamp jumped back by more than ``time_jump_back_s`` (a looped bag): reset the map first."""
+
+
+def offline_sync_config(needs_depth: bool, slop_ns: int = 20_000_000, pose_tolerance_ns: int = 100_000_000) -> "FrameSyncConfig":
+    """The node's default sync policy as ``tgsformer run`` applies it: every frame in order
+    (``policy="all"``, a queue no bag fills), the bag's log time as both clocks."""
+    from tgsformer_core.runtime.frame_sync import FrameSyncConfig
+
+    return FrameSyncConfig(policy="all", queue_size=100_000, sync_slop_s=slop_ns / 1e9, pose_tolerance_s=pose_tolerance_ns / 1e9, pose_buffer_s=3_600.0, needs_depth=needs_depth)
 
 
 def _is_depth_topic(topic: str) -> bool:
@@ -160,61 +179,52 @@ def iter_bag_frames(
     pose_tolerance_ns: int = 100_000_000,
     skipped: dict[str, int] | None = None,
     topics_used: dict[str, str | None] | None = None,
+    sync_config: "FrameSyncConfig | None" = None,
 ) -> Iterator[BagFrame]:
-    """Synchronised frames of ``bag`` in stamp order (every image that can be paired).
+    """Synchronised frames of ``bag`` in stamp order, decided by the node's
+    :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (``sync_config``, default
+    :func:`offline_sync_config`) with the bag's log time as its clock; what it drops or skips is
+    counted in ``skipped`` under the node's names (``dropped_no_pose``, ...).
 
     Topics as in ``detect_topics``; the ones chosen are written into ``topics_used``.
+    Compressed colour / depth is decoded on arrival (FrameSync checks sizes, which a
+    CompressedImage does not carry), raw images when their frame is ready.
     """
     from msg_conversions.camera_info import intrinsics_from_msg
     from msg_conversions.compressed import depth_m_from_compressed_depth_msg, rgb_from_compressed_msg
     from msg_conversions.errors import ConversionError
     from msg_conversions.images import depth_m_from_msg, rgb_from_msg
-    from msg_conversions.poses import T_world_cam_from_msg
+    from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
     from msg_conversions.stamps import stamp_ns_from_msg
-    from tgsformer_ros.pose_buffer import Lookup, PoseBuffer, nearest_within
+    from tgsformer_core.runtime.frame_sync import FrameSync, Kind
 
     skipped = {} if skipped is None else skipped
-    poses = PoseBuffer(max_age_ns=3_600 * 10**9, tolerance_ns=pose_tolerance_ns)
-    depths: dict[int, Any] = {}
-    infos: list[tuple[int, np.ndarray, tuple[int, int]]] = []
-    pending: list[tuple[int, Any]] = []
-    decode_rgb: Callable[[Any], np.ndarray] = rgb_from_msg
-    decode_depth: Callable[[Any], np.ndarray] = depth_m_from_msg
+    sync = FrameSync(sync_config or offline_sync_config(bool(depth_topic), slop_ns, pose_tolerance_ns), interpolate=interpolate_pose)
+    compressed_rgb = compressed_depth = False
 
     def skip(kind: str) -> None:
         skipped[kind] = skipped.get(kind, 0) + 1
 
-    def ready(final: bool, now_ns: int) -> Iterator[BagFrame]:
-        while pending and (final or pending[0][0] <= now_ns - pose_tolerance_ns):
-            stamp, msg = pending.pop(0)
-            if not infos:
-                skip("no_camera_info")
-                continue
-            _, K, hw = min(infos, key=lambda it: abs(it[0] - stamp))
-            depth = None
-            if depth_topic:
-                near = [s for s in depths if abs(s - stamp) <= slop_ns]
-                if not near:
-                    skip("no_depth")
-                    continue
-                depth = depths.pop(min(near, key=lambda s: abs(s - stamp)))
-            res = poses.lookup(stamp)
-            Tw = res.T_world_cam if res.status is Lookup.OK else (nearest_within(poses, stamp) if res.status is Lookup.RETRY else None)
-            if Tw is None:
-                skip("no_pose")
-                continue
+    def ready(now_ns: int, final: bool) -> Iterator[BagFrame]:
+        while True:  # until the head waits (or, when final, the queue is empty)
+            decisions = sync.poll(now_ns, now_ns, final=final)
+            for d in decisions:
+                if d.kind in (Kind.DROP, Kind.SKIP):
+                    skip(d.reason.value)
+            if not decisions or decisions[-1].kind is not Kind.READY:
+                return
+            fr = decisions[-1].frame
             try:
-                rgb = decode_rgb(msg)
-                dm = decode_depth(depth) if depth is not None else None
+                rgb = fr.image if compressed_rgb else rgb_from_msg(fr.image)
+                if fr.depth is None:
+                    dm = None
+                else:
+                    dm = fr.depth if compressed_depth else depth_m_from_msg(fr.depth)
             except ConversionError:
-                skip("bad_image")
+                skip("bad_image_data")
                 continue
-            if rgb.shape[:2] != tuple(hw):
-                skip("size_mismatch")
-                continue
-            for s in [s for s in depths if s < stamp - 10 * slop_ns]:
-                del depths[s]
-            yield BagFrame(stamp, rgb, K, Tw, dm)
+            sync.mapped(fr)
+            yield BagFrame(fr.stamp_ns, rgb, fr.K, fr.T_world_cam, dm, reset_map=fr.reset_map)
 
     with open_reader(bag) as reader:
         try:
@@ -233,32 +243,47 @@ def iter_bag_frames(
             raise BagError(f"{bag}: topics {missing} are missing (bag has {sorted(c.topic for c in reader.connections)})")
         for c in conns:
             if c.topic == image_topic and c.msgtype == T.COMPRESSED_IMAGE_TYPE:
-                decode_rgb = rgb_from_compressed_msg
+                compressed_rgb = True
             elif c.topic == depth_topic and c.msgtype == T.COMPRESSED_IMAGE_TYPE:
-                decode_depth = depth_m_from_compressed_depth_msg
+                compressed_depth = True
         t_ns = 0
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == image_topic:
-                pending.append((stamp_ns_from_msg(msg.header.stamp), msg))
-                pending.sort(key=lambda p: p[0])
+                payload, hw = msg, (getattr(msg, "height", 0), getattr(msg, "width", 0))
+                if compressed_rgb:
+                    try:
+                        payload = rgb_from_compressed_msg(msg)
+                    except ConversionError:
+                        skip("bad_image_data")
+                        continue
+                    hw = payload.shape[:2]
+                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), payload, hw, t_ns):
+                    skip(d.reason.value)
             elif conn.topic == depth_topic:
-                depths[stamp_ns_from_msg(msg.header.stamp)] = msg
+                payload, hw = msg, (getattr(msg, "height", 0), getattr(msg, "width", 0))
+                if compressed_depth:
+                    try:
+                        payload = depth_m_from_compressed_depth_msg(msg)
+                    except ConversionError:
+                        skip("bad_depth_data")
+                        continue
+                    hw = payload.shape[:2]
+                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), payload, hw)
             elif conn.topic == info_topic:
                 try:
                     K, hw = intrinsics_from_msg(msg)
-                    infos.append((stamp_ns_from_msg(msg.header.stamp), K, hw))
-                    del infos[:-32]
+                    sync.add_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw)
                 except ConversionError:
                     skip("bad_camera_info")
             elif conn.topic == pose_topic:
                 try:
                     Tw, stamp, _, _ = T_world_cam_from_msg(msg)
-                    poses.add(stamp, Tw)
+                    sync.add_pose(stamp, Tw)
                 except ConversionError:
                     skip("bad_pose")
-            yield from ready(False, t_ns)
-        yield from ready(True, t_ns)
+            yield from ready(t_ns, False)
+        yield from ready(t_ns, True)
 
 
 def load_ground_truth(meta: dict[str, Any] | None):
@@ -305,6 +330,9 @@ def run_bag(
     for fr in iter_bag_frames(bag, skipped=report.skipped, topics_used=report.topics, **topic_kw):
         if max_frames is not None and report.frames >= max_frames:
             break
+        if fr.reset_map:
+            pipeline.reset()
+            report.time_jump_resets += 1
         t0 = time.perf_counter()
         frame = pipeline.make_frame(fr.rgb, fr.K, fr.T_world_cam, fr.depth_m, fr.stamp_ns)
         res = pipeline.process(frame)
