@@ -1,0 +1,264 @@
+"""A time-indexed transform tree (what ``tf2::BufferCore`` does), in numpy, without ROS.
+
+Frames form a forest: every frame has at most one parent, as in tf2. An edge ``parent -> child``
+holds ``T_parent_child`` (``[4, 4] float64``, maps child coordinates to parent coordinates), either
+**static** (valid at every time, ``/tf_static``) or **dynamic** (a history of stamped samples,
+``/tf``, bounded to ``cache_time_ns`` behind the edge's newest sample).
+
+:meth:`TransformTree.lookup` gives ``T_target_source`` at a stamp: it walks both frames up to their
+common ancestor and composes the edges, each evaluated at the stamp by SE(3) interpolation between
+its two bracketing samples (translation lerped, rotation slerped on the shortest arc). It never
+extrapolates: a stamp outside an edge's history raises :class:`TfError` with reason
+``tf_extrapolation`` (``newer`` tells "wait for more" from "too old"); frames without a common
+ancestor raise reason ``tf_unconnected``. Stamp ``0`` means "the latest time every dynamic edge on
+the path has", as in tf2.
+
+Quaternions here are ``(w, x, y, z)``; converting ROS ``(x, y, z, w)`` messages happens in
+``msg_conversions.poses``, never here. Thread-safe (one lock).
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "interpolate_T", "slerp_wxyz"]
+
+TF_EXTRAPOLATION = "tf_extrapolation"
+TF_UNCONNECTED = "tf_unconnected"
+
+
+class TfError(LookupError):
+    """A lookup that cannot be answered.
+
+    Attributes:
+        reason: ``tf_extrapolation`` or ``tf_unconnected`` (counted under these names).
+        newer: for ``tf_extrapolation``, True when the stamp is newer than the newest sample of
+            some edge (the sample may still be in flight: retry), False when it is too old.
+    """
+
+    def __init__(self, reason: str, message: str, newer: bool = False) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.newer = newer
+
+
+# ---------------------------------------------------------------------------- SE(3) helpers
+
+
+def _quat_from_R(R: np.ndarray) -> np.ndarray:
+    """``[3, 3]`` rotation -> unit ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr >= max(R[0, 0], R[1, 1], R[2, 2]):
+        s = 2.0 * np.sqrt(max(1.0 + tr, 0.0))
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] >= R[2, 2]:
+        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q) / np.linalg.norm(q)
+    return -q if q[0] < 0 else q
+
+
+def _R_from_quat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def slerp_wxyz(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
+    """Shortest-arc slerp of unit quaternions ``[4] (w, x, y, z)``; normalised lerp when parallel."""
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:
+        q1, dot = -q1, -dot
+    if dot > 1.0 - 1e-12:
+        q = (1.0 - alpha) * q0 + alpha * q1
+    else:
+        theta = np.arccos(min(dot, 1.0))
+        q = (np.sin((1.0 - alpha) * theta) * q0 + np.sin(alpha * theta) * q1) / np.sin(theta)
+    return q / np.linalg.norm(q)
+
+
+def interpolate_T(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
+    """``[4, 4]`` rigid transforms -> the one ``alpha`` in [0, 1] of the way (lerp + slerp)."""
+    out = np.eye(4)
+    out[:3, :3] = _R_from_quat(slerp_wxyz(_quat_from_R(T0[:3, :3]), _quat_from_R(T1[:3, :3]), alpha))
+    out[:3, 3] = (1.0 - alpha) * T0[:3, 3] + alpha * T1[:3, 3]
+    return out
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _check_T(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{what}: expected a [4, 4] transform, got shape {list(T.shape)}")
+    if not np.isfinite(T).all():
+        raise ValueError(f"{what}: transform has NaN or Inf")
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > 1e-3 or np.linalg.det(R) <= 0 or not np.allclose(T[3], (0, 0, 0, 1), atol=1e-9):
+        raise ValueError(f"{what}: not a rigid transform (max |R^T R - I| = {err:.3g}, det {np.linalg.det(R):.3g}, bottom row {T[3].tolist()})")
+    return T.copy()
+
+
+# ---------------------------------------------------------------------------- the tree
+
+
+@dataclass
+class _Edge:
+    parent: str
+    static: bool
+    stamps: list[int] = field(default_factory=list)
+    """Sorted sample stamps (ns); a static edge has one sample and ignores stamps."""
+    transforms: list[np.ndarray] = field(default_factory=list)
+    """``T_parent_child [4, 4]`` per stamp."""
+
+    def at(self, stamp_ns: int, child: str) -> np.ndarray:
+        if self.static:
+            return self.transforms[0]
+        i = bisect.bisect_left(self.stamps, stamp_ns)
+        if i < len(self.stamps) and self.stamps[i] == stamp_ns:
+            return self.transforms[i]
+        if i == len(self.stamps):
+            raise TfError(TF_EXTRAPOLATION, f"lookup at {stamp_ns} ns is newer than the newest transform {self.parent} -> {child} ({self.stamps[-1]} ns, {(stamp_ns - self.stamps[-1]) / 1e6:.1f} ms ahead)", newer=True)
+        if i == 0:
+            raise TfError(TF_EXTRAPOLATION, f"lookup at {stamp_ns} ns is older than the oldest kept transform {self.parent} -> {child} ({self.stamps[0]} ns, {(self.stamps[0] - stamp_ns) / 1e6:.1f} ms before)")
+        t0, t1 = self.stamps[i - 1], self.stamps[i]
+        return interpolate_T(self.transforms[i - 1], self.transforms[i], (stamp_ns - t0) / (t1 - t0))
+
+
+class TransformTree:
+    """Static and dynamic transforms between named frames; lookups at a stamp.
+
+    Args:
+        cache_time_ns: a dynamic edge keeps samples at most this much older than its newest one
+            (tf2's default cache is 10 s).
+        max_samples: hard bound on the samples kept per dynamic edge (a 1 kHz publisher with a
+            long cache would otherwise grow without bound).
+    """
+
+    def __init__(self, cache_time_ns: int = 10_000_000_000, max_samples: int = 10_000) -> None:
+        if cache_time_ns <= 0 or max_samples < 2:
+            raise ValueError(f"cache_time_ns must be > 0 and max_samples >= 2, got {cache_time_ns}, {max_samples}")
+        self.cache_time_ns = int(cache_time_ns)
+        self.max_samples = int(max_samples)
+        self._edges: dict[str, _Edge] = {}
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ writing
+
+    def set_transform(self, parent: str, child: str, T_parent_child: np.ndarray, stamp_ns: int = 0, static: bool = False) -> None:
+        """Add a sample of edge ``parent -> child``. Frame names are used without a leading '/'.
+
+        A child that already has another parent is re-parented (tf2 does the same, with a
+        warning the caller may log); a dynamic sample replaces a static edge and vice versa.
+        Out-of-order samples are sorted in; a repeated stamp replaces the sample.
+
+        Raises:
+            ValueError: empty names, ``parent == child``, or a non-rigid / non-finite transform.
+        """
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        if not parent or not child:
+            raise ValueError(f"transform with an empty frame name: parent {parent!r}, child {child!r}")
+        if parent == child:
+            raise ValueError(f"transform from frame {parent!r} to itself")
+        T = _check_T(T_parent_child, f"transform {parent} -> {child}")
+        with self._lock:
+            edge = self._edges.get(child)
+            if edge is None or edge.parent != parent or edge.static != static:
+                edge = self._edges[child] = _Edge(parent, static)
+            if static:
+                edge.stamps, edge.transforms = [int(stamp_ns)], [T]
+                return
+            i = bisect.bisect_left(edge.stamps, int(stamp_ns))
+            if i < len(edge.stamps) and edge.stamps[i] == int(stamp_ns):
+                edge.transforms[i] = T
+            else:
+                edge.stamps.insert(i, int(stamp_ns))
+                edge.transforms.insert(i, T)
+            cut = max(bisect.bisect_left(edge.stamps, edge.stamps[-1] - self.cache_time_ns), len(edge.stamps) - self.max_samples)
+            if cut > 0:
+                del edge.stamps[:cut]
+                del edge.transforms[:cut]
+
+    def clear(self, dynamic_only: bool = True) -> None:
+        """Forget dynamic edges (e.g. after a time jump); static ones too unless ``dynamic_only``."""
+        with self._lock:
+            self._edges = {c: e for c, e in self._edges.items() if dynamic_only and e.static}
+
+    # ------------------------------------------------------------ reading
+
+    def frames(self) -> set[str]:
+        with self._lock:
+            return set(self._edges) | {e.parent for e in self._edges.values()}
+
+    def parent_of(self, frame: str) -> str | None:
+        with self._lock:
+            e = self._edges.get(frame.lstrip("/"))
+            return e.parent if e else None
+
+    def _chain(self, frame: str) -> list[str]:
+        """``[frame, parent, grandparent, ..., root]`` (a cycle, which tf2 forbids, is cut)."""
+        out = [frame]
+        while (e := self._edges.get(out[-1])) is not None and e.parent not in out:
+            out.append(e.parent)
+        return out
+
+    def lookup(self, target: str, source: str, stamp_ns: int = 0) -> np.ndarray:
+        """``T_target_source [4, 4] float64`` at ``stamp_ns`` (0 = latest common time).
+
+        Raises:
+            TfError: ``tf_unconnected`` (no common ancestor, or an unknown frame) or
+                ``tf_extrapolation`` (the stamp is outside some edge's history on the path).
+        """
+        target, source = target.lstrip("/"), source.lstrip("/")
+        with self._lock:
+            if target == source:
+                return np.eye(4)
+            up_s, up_t = self._chain(source), self._chain(target)
+            common = next((f for f in up_s if f in set(up_t)), None)
+            if common is None:
+                known = set(self._edges) | {e.parent for e in self._edges.values()}
+                missing = [f for f in (target, source) if f not in known]
+                why = f"frame(s) {missing} never received" if missing else f"'{source}' (root '{up_s[-1]}') and '{target}' (root '{up_t[-1]}') are in different trees"
+                raise TfError(TF_UNCONNECTED, f"cannot transform '{source}' -> '{target}': {why}")
+            path_s = up_s[: up_s.index(common)]  # frames whose edge goes up towards common
+            path_t = up_t[: up_t.index(common)]
+            edges = [(f, self._edges[f]) for f in path_s + path_t]
+            if stamp_ns == 0:
+                dyn = [e.stamps[-1] for _, e in edges if not e.static]
+                stamp_ns = min(dyn) if dyn else 0
+            # compose up both branches: T_common_source = T_common_a @ ... @ T_parent_source
+            T_cs = np.eye(4)
+            for f in path_s:  # path_s[0] = source, its edge gives T_parent_source
+                T_cs = self._edges[f].at(stamp_ns, f) @ T_cs
+            T_ct = np.eye(4)
+            for f in path_t:
+                T_ct = self._edges[f].at(stamp_ns, f) @ T_ct
+            return _inverse(T_ct) @ T_cs
+
+    def can_transform(self, target: str, source: str, stamp_ns: int = 0) -> bool:
+        try:
+            self.lookup(target, source, stamp_ns)
+            return True
+        except TfError:
+            return False
