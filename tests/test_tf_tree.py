@@ -132,3 +132,27 @@ def test_bad_input_is_rejected():
         tree.set_transform("a", "b", np.diag([2.0, 1, 1, 1]))
     with pytest.raises(ValueError, match="empty"):
         tree.set_transform("", "b", np.eye(4))
+
+
+def test_topic_pose_composition(robot):
+    from tgsformer_core.runtime.tf_tree import POSE_FRAME_MISMATCH, camera_pose_from_topic
+
+    t = int(1.5 * S)
+    T_odom_base = robot.lookup("odom", "base_link", t)
+    want = robot.lookup("map", "camera_optical", t)
+    # an Odometry of base_link in odom: TF gives map <- odom and base_link <- camera
+    got = camera_pose_from_topic(robot.lookup, "map", "camera_optical", T_odom_base, "odom", "base_link", t)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    # a PoseStamped of the camera in map: used as is
+    np.testing.assert_allclose(camera_pose_from_topic(robot.lookup, "map", "camera_optical", want, "map", None, t), want)
+    # a frame TF does not connect to map is an error, not a silent "use it as map"
+    with pytest.raises(TfError) as e:
+        camera_pose_from_topic(robot.lookup, "map", "camera_optical", want, "vio_world", None, t)
+    assert e.value.reason == POSE_FRAME_MISMATCH and "vio_world" in str(e.value)
+    # body != camera and no TF link: the extrinsic parameter is used, else an error
+    bare = TransformTree()
+    T_map_body = T_of(0.3, (1.0, 2.0, 0.0))
+    np.testing.assert_allclose(camera_pose_from_topic(bare.lookup, "map", "cam", T_map_body, "map", "body", t, T_body_cam=T_BASE_CAM), T_map_body @ T_BASE_CAM)
+    with pytest.raises(TfError) as e:
+        camera_pose_from_topic(bare.lookup, "map", "cam", T_map_body, "map", "body", t)
+    assert e.value.reason == POSE_FRAME_MISMATCH and "camera_extrinsic" in str(e.value)

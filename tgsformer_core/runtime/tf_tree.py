@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "interpolate_T", "slerp_wxyz"]
+__all__ = ["POSE_FRAME_MISMATCH", "TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "camera_pose_from_tf", "camera_pose_from_topic", "interpolate_T", "slerp_wxyz"]
 
 TF_EXTRAPOLATION = "tf_extrapolation"
 TF_UNCONNECTED = "tf_unconnected"
@@ -262,3 +262,63 @@ class TransformTree:
             return True
         except TfError:
             return False
+
+
+# ---------------------------------------------------------------------------- camera poses
+
+POSE_FRAME_MISMATCH = "pose_frame_mismatch"
+
+
+def camera_pose_from_tf(lookup, map_frame: str, camera_frame: str, stamp_ns: int) -> np.ndarray:
+    """``T_map_cam [4, 4]`` at ``stamp_ns`` from TF alone (``pose_source: tf``).
+
+    ``lookup(target, source, stamp_ns) -> [4, 4]`` is :meth:`TransformTree.lookup` or the node's
+    tf2_ros wrapper; it raises :class:`TfError`.
+    """
+    return lookup(map_frame, camera_frame, stamp_ns)
+
+
+def camera_pose_from_topic(
+    lookup,
+    map_frame: str,
+    camera_frame: str,
+    T_frame_body: np.ndarray,  # [4, 4] the pose message: body -> its header frame
+    frame_id: str,
+    body_frame: str | None,
+    stamp_ns: int,
+    T_body_cam: np.ndarray | None = None,  # [4, 4] extrinsic from parameters (used when TF lacks it)
+) -> np.ndarray:
+    """``T_map_cam [4, 4]`` from a pose message, honouring its frames (``pose_source: topic``).
+
+    ``T_map_cam = T_map_frame @ T_frame_body @ T_body_cam`` where ``frame_id`` is the message's
+    header frame (empty = ``map_frame``), ``body_frame`` its ``child_frame_id`` (Odometry /
+    TransformStamped; None or empty for PoseStamped, which is taken to be the camera itself).
+    ``T_map_frame`` comes from TF unless ``frame_id == map_frame``; ``T_body_cam`` from TF
+    (``body_frame <- camera_frame``, usually static) or else the ``T_body_cam`` parameter, unless
+    the body is the camera.
+
+    Raises:
+        TfError: reason ``pose_frame_mismatch`` when the pose's frame is not ``map_frame`` and
+            TF cannot connect them, or when the body is not the camera and no extrinsic is known;
+            ``tf_extrapolation`` when TF has the link but not at this stamp (retry / too old).
+    """
+    frame_id = (frame_id or map_frame).lstrip("/")
+    body = (body_frame or "").lstrip("/") or camera_frame.lstrip("/")
+    T = np.asarray(T_frame_body, dtype=np.float64)
+    if frame_id != map_frame.lstrip("/"):
+        try:
+            T = lookup(map_frame, frame_id, stamp_ns) @ T
+        except TfError as e:
+            if e.reason != TF_UNCONNECTED:
+                raise
+            raise TfError(POSE_FRAME_MISMATCH, f"pose is in frame '{frame_id}' but map_frame is '{map_frame}', and TF does not connect them ({e})") from e
+    if camera_frame and body != camera_frame.lstrip("/"):
+        try:
+            T = T @ lookup(body, camera_frame, stamp_ns)
+        except TfError as e:
+            if e.reason != TF_UNCONNECTED:
+                raise
+            if T_body_cam is None:
+                raise TfError(POSE_FRAME_MISMATCH, f"pose is of '{body}' but the camera is '{camera_frame}': publish {body} -> {camera_frame} on /tf_static or set the camera_extrinsic parameter ({e})") from e
+            T = T @ np.asarray(T_body_cam, dtype=np.float64)
+    return T
