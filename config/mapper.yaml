@@ -66,3 +66,25 @@ mapper:
     save_map_on_shutdown: false
     # Rerun sink: '' (off), 'save:<file.rrd>', 'spawn' or 'serve' (127.0.0.1)  (read-only: restart to change)
     rerun: ''
+    # where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)  (read-only: restart to change)
+    pose_source: topic
+    # the camera's optical frame for TF lookups; empty = the image's header.frame_id  (read-only: restart to change)
+    camera_frame: ''
+    # 'x y z qx qy qz qw': the camera optical frame in the pose topic's child frame (e.g. base_link), used when TF does not have that link; empty = TF only  (read-only: restart to change)
+    camera_extrinsic: ''
+    # history kept per dynamic TF link  (read-only: restart to change)
+    tf_cache_s: 10.0
+    # drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)
+    require_registered_depth: true
+    # camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K
+    intrinsics_source: P
+    # publish ~/projected_map (nav_msgs/OccupancyGrid, latched) and ~/projected_map_updates every map_publish_period_s
+    publish_projected_map: true
+    # lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free
+    projection_min_z_m: 0.1
+    # highest voxel centre that makes a ~/projected_map cell occupied (top of the band)
+    projection_max_z_m: 2.0
+    # comma-separated classes that never make a ~/projected_map cell occupied
+    projection_exclude_classes: floor,ceiling
+    # cell size of ~/projected_map  (read-only: restart to change)
+    projection_resolution_m: 0.08

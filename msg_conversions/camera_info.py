@@ -121,3 +121,33 @@ def msg_from_intrinsics(
         r=np.eye(3).reshape(-1),
         p=P.reshape(-1),
     )
+
+
+def camera_matrix_from_msg(msg: Any, source: str = "P") -> tuple[np.ndarray, tuple[int, int], str | None]:
+    """CameraInfo -> ``(K [3, 3] float64, (H, W), distortion note or None)``, without warning.
+
+    ``source="P"``: the left 3x3 of the projection matrix ``P``, the camera matrix of the
+    *rectified* image (``image_rect``; equal to ``K`` for a camera without distortion), falling
+    back to ``K`` when ``P`` is all zeros (many hand-made CameraInfos). ``source="K"``: ``K``.
+    The note says that non-zero distortion coefficients were found and are ignored, for the
+    caller to log once (the node: through its ROS logger).
+    """
+    if source not in ("P", "K"):
+        raise ConversionError("source", "'P' or 'K'", repr(source))
+    hw = _check_hw((msg.height, msg.width), field="height/width")
+    k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
+    p = np.asarray(msg.p, dtype=np.float64).reshape(-1)
+    if source == "P" and p.size == 12 and np.any(p != 0.0):
+        K = validate_K(p.reshape(3, 4)[:, :3], field="p")
+    else:
+        if k.size != 9:
+            raise ConversionError("k", "9 values (row-major 3x3)", k.size)
+        K = validate_K(k.reshape(3, 3), field="k")
+    d = np.asarray(msg.d, dtype=np.float64).reshape(-1)
+    note = None
+    if d.size and np.any(d != 0.0):
+        note = (
+            f"camera_info has non-zero distortion ({msg.distortion_model!r}, d={np.round(d, 5).tolist()}): it is ignored and "
+            f"{'P' if source == 'P' else 'K'} is used; feed the rectified image (image_rect / image_rect_color) so the pixels match it"
+        )
+    return K, hw, note

@@ -95,3 +95,6 @@ def transport_problems(environ=os.environ, rmem_max: int | None = -1) -> list[st
             "large images are dropped; run: sudo sysctl -w net.core.rmem_max=16777216 (persist it in /etc/sysctl.d/)"
         )
     return out
+
+APPLIED_NOTE: str | None = None
+"""What :func:`apply_profile` did in this process (``main`` sets it; the node logs it)."""

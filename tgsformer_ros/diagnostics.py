@@ -38,7 +38,7 @@ ERROR_KINDS = ("frame_errors", "worker_errors", "publish_errors")
 
 def is_problem(kind: str) -> bool:
     """Kinds that make the window WARN: drops, bad inputs and errors."""
-    return kind.startswith(("dropped_", "bad_")) or kind in ERROR_KINDS
+    return kind.startswith(("dropped_", "bad_", "lost_")) or kind in ERROR_KINDS
 
 
 @dataclass

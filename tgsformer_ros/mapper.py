@@ -30,13 +30,20 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+try:  # rclpy >= Iron; Humble's name below
+    from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+except ImportError:  # pragma: no cover
+    from rclpy.qos_event import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -44,18 +51,25 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from msg_conversions.camera_info import intrinsics_from_msg
+from msg_conversions.camera_info import camera_matrix_from_msg, scale_intrinsics
 from msg_conversions.errors import ConversionError
 from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, rgb_from_msg
 from msg_conversions.markers import marker_array_from_gaussians, marker_array_from_occupancy
+from msg_conversions.occupancy_grid import msg_from_grid
 from msg_conversions.pointcloud import msg_from_occupancy
 from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
 from msg_conversions.stamps import stamp_from_ns, stamp_ns_from_msg
 from tgsformer_core.runtime.frame_sync import FrameSync, Kind, Reason, SyncedFrame
+from tgsformer_core.runtime.projection import FreeSpace2D, changed_window, class_ids, project_map
+from tgsformer_core.runtime.tf_tree import TF_UNCONNECTED, TfError, camera_pose_from_tf, camera_pose_from_topic
+
+from . import dds
 
 from .diagnostics import Health, ProblemLog, diagnostic_array
 from .map_store import MapStore
-from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field
+from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field, parse_extrinsic
+from .sensors import depth_registration_problem
+from .tf_buffer import TfListener, TfUnavailableError, tf2_msgs_available
 from .worker import Worker
 
 POSE_MSG_TYPES = {
@@ -92,10 +106,11 @@ class MapperNode(Node):
         self._create_services()
         self._create_timers()
         self._register_parameter_callbacks()
+        self._check_transport()
         self._worker.start()
         self.get_logger().info(
             f"mapper ready: preset image {self.pipeline.image_hw[1]}x{self.pipeline.image_hw[0]}, depth {'required' if self.pipeline.needs_depth else 'optional'}, "
-            f"pose_type {self.cfg.pose_type}, map_frame '{self.cfg.map_frame}', frame_policy {self.cfg.frame_policy}, inputs {self.resolve_topic_name('image')}, "
+            f"pose_source {self.cfg.pose_source}{'' if self.cfg.pose_source == 'tf' else ' (' + self.cfg.pose_type + ')'}, TF {self.tf.backend if self.tf else 'unavailable (no tf2_msgs)'}, map_frame '{self.cfg.map_frame}', frame_policy {self.cfg.frame_policy}, inputs {self.resolve_topic_name('image')}, "
             f"{self.resolve_topic_name('depth')}, {self.resolve_topic_name('camera_info')}, {self.resolve_topic_name('pose')}"
         )
 
@@ -176,7 +191,10 @@ class MapperNode(Node):
         self._model_lock = threading.Lock()
         self.health = Health(self.cfg.diagnostics_window_s, self.cfg.input_timeout_s)
         self.problems = ProblemLog(self.get_logger(), self.cfg.log_period_s)
-        self.sync = FrameSync(self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose)
+        self._init_tf()
+        self.sync = FrameSync(self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose, camera_pose=self._camera_pose, tf_only=self.cfg.pose_source == "tf")
+        self.free_space = FreeSpace2D(self.cfg.projection_resolution_m, self.cfg.projection_min_z_m, self.cfg.projection_max_z_m)
+        self._projected_prev = None
         self.store = MapStore(pipeline, self._model_lock, self.get_logger())
         self._last_map_wall = 0.0
         if self.cfg.load_map_on_start and self.cfg.map_path:
@@ -185,14 +203,63 @@ class MapperNode(Node):
             self.viz = self._make_visualizer(self.cfg.rerun)
         self._worker = Worker(self._step, self._on_worker_error)
 
+    def _init_tf(self) -> None:
+        """TF (when tf2_msgs imports): the camera pose with ``pose_source: tf``, the frames of a
+        pose topic otherwise, and the depth registration check."""
+        self.tf = None
+        self._pose_frames: tuple[str, str | None] = ("", None)
+        self._T_body_cam = parse_extrinsic(self.cfg.camera_extrinsic)
+        self._sensor_group = ReentrantCallbackGroup()  # sensor callbacks drain beside services / timers
+        if not tf2_msgs_available():
+            if self.cfg.pose_source == "tf":
+                raise StartupError(str(TfUnavailableError("pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_tf2_msgs.py), or source a ROS 2 install")))
+            return
+        self.tf = TfListener(self, self.cfg.tf_cache_s, self.cfg.time_jump_back_s, on_problem=self._warn, callback_group=self._sensor_group)
+
+    def _tf_lookup(self, target: str, source: str, stamp_ns: int) -> np.ndarray:
+        if self.tf is None:
+            raise TfError(TF_UNCONNECTED, f"no TF here (tf2_msgs is not importable) to connect '{source}' to '{target}'")
+        return self.tf.lookup(target, source, stamp_ns)
+
+    def _camera_pose(self, stamp_ns: int, T_buffered, image: Image) -> np.ndarray:
+        """``T_map_cam`` for one image: from TF, or the pose topic composed with TF (FrameSync calls it)."""
+        cam = self.cfg.camera_frame or image.header.frame_id
+        if self.cfg.pose_source == "tf":
+            return camera_pose_from_tf(self._tf_lookup, self.cfg.map_frame, cam, stamp_ns)
+        frame_id, child = self._pose_frames
+        return camera_pose_from_topic(self._tf_lookup, self.cfg.map_frame, cam, T_buffered, frame_id, child, stamp_ns, self._T_body_cam)
+
+    def _check_transport(self) -> None:
+        """Say at start what will lose large best-effort images (ROS logger, once)."""
+        if dds.APPLIED_NOTE:
+            self.get_logger().info(dds.APPLIED_NOTE)
+        if self.cfg.sensor_qos == "sensor_data":
+            for problem in dds.transport_problems():
+                self.get_logger().warning(problem)
+
+    def _log_once(self, key: str, message: str) -> None:
+        if key not in self._logged_once:
+            self._logged_once.add(key)
+            self.get_logger().warning(message)
+
     # ------------------------------------------------------------------ 3. subscriptions: validate + queue
 
     def _create_subscriptions(self) -> None:
         qos = qos_profile_sensor_data if self.cfg.sensor_qos == "sensor_data" else RELIABLE_10
-        self.create_subscription(Image, "image", self._on_image, qos)
-        self.create_subscription(Image, "depth", self._on_depth, qos)
-        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
-        self.create_subscription(POSE_MSG_TYPES[self.cfg.pose_type], "pose", self._on_pose, qos)
+        self._logged_once: set[str] = set()
+        self._sub("image", Image, self._on_image, qos)
+        self._sub("depth", Image, self._on_depth, qos)
+        self._sub("camera_info", CameraInfo, self._on_camera_info, qos)
+        if self.cfg.pose_source == "topic":
+            self._sub("pose", POSE_MSG_TYPES[self.cfg.pose_type], self._on_pose, qos)
+
+    def _sub(self, name: str, msg_type, callback, qos) -> None:
+        """A sensor subscription in the reentrant group, counting samples DDS reports lost (``lost_<name>``)."""
+        events = SubscriptionEventCallbacks(message_lost=lambda info, n=name: self._warn(f"lost_{n}", f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in the README)"))
+        try:
+            self.create_subscription(msg_type, name, callback, qos, callback_group=self._sensor_group, event_callbacks=events)
+        except UnsupportedEventTypeError:
+            self.create_subscription(msg_type, name, callback, qos, callback_group=self._sensor_group)
 
     def _on_image(self, msg: Image) -> None:
         self.health.received("image", msg.header.frame_id)
@@ -219,22 +286,23 @@ class MapperNode(Node):
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self.health.received("camera_info")
         try:
-            K, hw = intrinsics_from_msg(msg)
+            K, hw, note = camera_matrix_from_msg(msg, self.cfg.intrinsics_source)
         except ConversionError as e:
             self._warn("bad_camera_info", f"camera_info dropped: {e}")
             return
+        if note:
+            self._log_once("camera_distortion", note + " (logged once)")
         self.sync.add_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw)
         self._worker.wake()
 
     def _on_pose(self, msg) -> None:
         self.health.received("pose")
         try:
-            T, stamp, frame_id, _ = T_world_cam_from_msg(msg)
+            T, stamp, frame_id, child = T_world_cam_from_msg(msg)
         except ConversionError as e:
             self._warn("bad_pose", f"pose dropped: {e}")
             return
-        if frame_id and frame_id.lstrip("/") != self.cfg.map_frame.lstrip("/"):
-            self._warn("pose_frame_mismatch", f"pose in frame '{frame_id}' but map_frame is '{self.cfg.map_frame}': using it as '{self.cfg.map_frame}' (no tf available)")
+        self._pose_frames = (frame_id, child)  # composed with TF per image (FrameSync -> _camera_pose)
         self.sync.add_pose(stamp, T)
         self._worker.wake()
 
@@ -247,6 +315,8 @@ class MapperNode(Node):
         self.pub_gaussians = None
         self._set_publish_gaussians(self.cfg.publish_gaussians)
         self.pub_diag = self.create_publisher(DiagnosticArray, self.cfg.diagnostics_topic, RELIABLE_10)
+        self.pub_projected = self.create_publisher(OccupancyGrid, "~/projected_map", LATCHED)
+        self.pub_projected_updates = self.create_publisher(OccupancyGrid, "~/projected_map_updates", RELIABLE_10)
 
     def _set_publish_gaussians(self, on: bool) -> None:
         """``publish_gaussians`` at start or at run time: the publisher exists from the first
@@ -271,6 +341,7 @@ class MapperNode(Node):
         with self._model_lock:
             self.pipeline.reset()
             self.sync.forget_mapped()
+            self.free_space.reset()
         self.health.count("resets")
         self.health.reset_window()
         self._publish_map(empty=True)
@@ -310,6 +381,9 @@ class MapperNode(Node):
             "queue": self.sync.queue_len,
             "max_queue_seen": self.sync.max_queue_seen,
             "frame_policy": self.cfg.frame_policy,
+            "pose_source": self.cfg.pose_source,
+            "received_tf": self.tf.received if self.tf is not None else 0,
+            "free_cells": len(self.free_space),
         }
 
     def _publish_diagnostics(self) -> None:
@@ -351,6 +425,11 @@ class MapperNode(Node):
         return True
 
     def _map_frame(self, fr: SyncedFrame) -> None:
+        if fr.depth is not None and self.cfg.require_registered_depth:
+            problem = depth_registration_problem(fr.depth.header.frame_id, fr.image.header.frame_id, self._tf_lookup if self.tf else None, fr.stamp_ns)
+            if problem:
+                self._warn(Reason.DEPTH_UNREGISTERED.value, f"frame dropped: {problem}")
+                return
         try:
             rgb = rgb_from_msg(fr.image)
             depth = depth_m_from_msg(fr.depth) if fr.depth is not None else None
@@ -366,6 +445,10 @@ class MapperNode(Node):
             frame = self.pipeline.make_frame(rgb, fr.K, fr.T_world_cam, depth, fr.stamp_ns)
             result = self.pipeline.process(frame)
         self.sync.mapped(fr)
+        if depth is not None:
+            self.health.count("processed_depth")
+            if self.cfg.publish_projected_map:
+                self.free_space.integrate(depth, scale_intrinsics(fr.K, fr.image_hw, depth.shape[:2]), fr.T_world_cam)
         stamp = stamp_from_ns(fr.stamp_ns)
         self._publish(self.pub_occupancy, msg_from_occupancy(result.centers, result.labels, result.confidences, stamp, self.cfg.map_frame))
         if self.pub_gaussians is not None and self.cfg.publish_gaussians and result.gaussians is not None:
@@ -393,11 +476,25 @@ class MapperNode(Node):
                 self._publish(self.pub_map_markers, marker_array_from_occupancy(m.centers, m.labels, m.voxel_size_m, stamp, self.cfg.map_frame, ns="map"))
             if self.viz is not None and len(m):
                 self.viz.log_global_map(m.centers, m.labels)
+            if self.cfg.publish_projected_map:
+                self._publish_projected_map(m, stamp)
         except Exception as e:  # noqa: BLE001 -- the map stays unpublished; mapping goes on
             self.health.count("publish_errors")
             self.problems.error("publish_errors", f"~/map not published: {type(e).__name__}: {e}")
         finally:
             self._last_map_wall = time.monotonic()
+
+    def _publish_projected_map(self, m, stamp) -> None:
+        """``~/projected_map`` (the whole grid, latched) and ``~/projected_map_updates`` (the
+        window that changed, an OccupancyGrid: map_msgs has no wheel; see msg_conversions.occupancy_grid)."""
+        grid = project_map(m.centers, m.labels, self.free_space.cells(), self.cfg.projection_resolution_m, self.cfg.projection_min_z_m, self.cfg.projection_max_z_m, class_ids(self.cfg.projection_exclude_classes))
+        self._publish(self.pub_projected, msg_from_grid(grid.data, grid.origin_xy, grid.resolution_m, stamp, self.cfg.map_frame))
+        win = changed_window(self._projected_prev, grid)
+        if win is not None:
+            x0, y0, w, h = win
+            origin = (grid.origin_xy[0] + x0 * grid.resolution_m, grid.origin_xy[1] + y0 * grid.resolution_m)
+            self._publish(self.pub_projected_updates, msg_from_grid(grid.data[y0 : y0 + h, x0 : x0 + w], origin, grid.resolution_m, stamp, self.cfg.map_frame))
+        self._projected_prev = grid
 
     def _make_visualizer(self, spec: str):
         from tgsformer_core.viz import RerunVisualizer
@@ -443,9 +540,10 @@ def main(args: list[str] | None = None) -> int:
 
     SIGINT / SIGTERM end the spin loop; the node then finishes the frame in flight, saves if
     asked, and only then is ROS shut down (so nothing publishes on a dead context)."""
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    dds.APPLIED_NOTE = dds.apply_profile()  # before rclpy.init: the participant reads it
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -454,7 +552,7 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = MapperNode()
-        executor = SingleThreadedExecutor()
+        executor = MultiThreadedExecutor(num_threads=3)  # sensor callbacks (reentrant) drain while a service waits for the model
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)

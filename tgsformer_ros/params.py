@@ -18,6 +18,8 @@ from typing import Any, Callable
 from tgsformer_core.runtime.frame_sync import POLICIES, FrameSyncConfig
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "TransformStamped")
+POSE_SOURCES = ("topic", "tf")
+INTRINSICS_SOURCES = ("P", "K")
 QOS_CHOICES = ("sensor_data", "reliable")
 OUTPUT_MODES = ("splat", "primitives")
 
@@ -34,6 +36,39 @@ def _choice(options: tuple[str, ...]) -> Callable[[Any], str | None]:
 
 
 DAY_S = 86_400.0
+
+
+def _extrinsic_check(v: str) -> str | None:
+    try:
+        parse_extrinsic(v)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def parse_extrinsic(v: str):
+    """``'x y z qx qy qz qw'`` -> ``T [4, 4]`` (None for ''); ValueError with the reason."""
+    if not v.strip():
+        return None
+    try:
+        vals = [float(x) for x in v.replace(",", " ").split()]
+    except ValueError:
+        raise ValueError(f"expected 7 numbers 'x y z qx qy qz qw', got {v!r}") from None
+    if len(vals) != 7:
+        raise ValueError(f"expected 7 numbers 'x y z qx qy qz qw', got {len(vals)}")
+    from msg_conversions.poses import matrix_from_position_quat
+
+    return matrix_from_position_quat(vals[:3], vals[3:])
+
+
+def _classes_check(v: str) -> str | None:
+    from tgsformer_core.runtime.projection import class_ids
+
+    try:
+        class_ids(v)
+    except ValueError as e:
+        return str(e)
+    return None
 
 
 @dataclass
@@ -72,6 +107,18 @@ class MapperConfig:
     load_map_on_start: bool = _p(False, "load map_path at start when it exists", None, True)
     save_map_on_shutdown: bool = _p(False, "write map_path when the node shuts down")
     rerun: str = _p("", "Rerun sink: '' (off), 'save:<file.rrd>', 'spawn' or 'serve' (127.0.0.1)", None, True)
+    # ---- robot integration: TF, sensors, the 2D map for Nav2
+    pose_source: str = _p("topic", "where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)", _choice(POSE_SOURCES), True)
+    camera_frame: str = _p("", "the camera's optical frame for TF lookups; empty = the image's header.frame_id", None, True)
+    camera_extrinsic: str = _p("", "'x y z qx qy qz qw': the camera optical frame in the pose topic's child frame (e.g. base_link), used when TF does not have that link; empty = TF only", _extrinsic_check, True)
+    tf_cache_s: float = _p(10.0, "history kept per dynamic TF link", None, True, (0.1, 3_600.0))
+    require_registered_depth: bool = _p(True, "drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)")
+    intrinsics_source: str = _p("P", "camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K", _choice(INTRINSICS_SOURCES))
+    publish_projected_map: bool = _p(True, "publish ~/projected_map (nav_msgs/OccupancyGrid, latched) and ~/projected_map_updates every map_publish_period_s")
+    projection_min_z_m: float = _p(0.1, "lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free", None, False, (-100.0, 100.0))
+    projection_max_z_m: float = _p(2.0, "highest voxel centre that makes a ~/projected_map cell occupied (top of the band)", None, False, (-100.0, 100.0))
+    projection_exclude_classes: str = _p("floor,ceiling", "comma-separated classes that never make a ~/projected_map cell occupied", _classes_check)
+    projection_resolution_m: float = _p(0.08, "cell size of ~/projected_map", None, True, (0.01, 10.0))
 
     @classmethod
     def fields_meta(cls) -> list[dataclasses.Field]:

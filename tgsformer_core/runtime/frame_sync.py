@@ -46,11 +46,17 @@ import enum
 import math
 import threading
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from tgsformer_core.runtime.pose_buffer import Interpolate, Lookup, PoseBuffer, nearest_within
+from tgsformer_core.runtime.tf_tree import POSE_FRAME_MISMATCH, TF_EXTRAPOLATION, TF_UNCONNECTED, TfError
+
+CameraPose = Callable[[int, "np.ndarray | None", Any], np.ndarray]
+"""``(stamp_ns, T_buffered [4, 4] or None, image payload) -> T_map_cam [4, 4]``; raises
+:class:`~tgsformer_core.runtime.tf_tree.TfError`. The node's TF path (see :class:`FrameSync`)."""
+_TF_REASONS = {TF_EXTRAPOLATION: "TF_EXTRAPOLATION", TF_UNCONNECTED: "TF_UNCONNECTED", POSE_FRAME_MISMATCH: "POSE_FRAME"}
 
 
 class Reason(str, enum.Enum):
@@ -65,6 +71,11 @@ class Reason(str, enum.Enum):
     NO_POSE = "dropped_no_pose"
     SIZE_MISMATCH = "dropped_size_mismatch"
     DEPTH_ASPECT = "dropped_depth_aspect"
+    DEPTH_UNREGISTERED = "dropped_depth_unregistered"
+    # the camera pose from TF (or a pose topic composed with TF) could not be had
+    TF_EXTRAPOLATION = "dropped_tf_extrapolation"
+    TF_UNCONNECTED = "dropped_tf_unconnected"
+    POSE_FRAME = "dropped_pose_frame_mismatch"
     # skips: left out on purpose, by policy
     RATE = "skipped_rate"
     SUPERSEDED = "skipped_superseded"
@@ -213,10 +224,18 @@ class FrameSync:
     Args:
         config: the policy.
         interpolate: SE(3) interpolation for the pose buffer (``msg_conversions.poses.interpolate_pose``).
+        camera_pose: where the camera pose comes from when it is not the buffered pose itself:
+            called with the stamp, the buffered (interpolated) pose or None with ``tf_only``, and
+            the image payload; a :class:`TfError` makes the image wait (up to ``pose_wait_s``) and
+            then drop as ``dropped_tf_extrapolation`` / ``dropped_tf_unconnected`` /
+            ``dropped_pose_frame_mismatch``. None: the buffered pose is the camera pose.
+        tf_only: the pose comes from ``camera_pose`` alone (``pose_source: tf``; no pose topic).
     """
 
-    def __init__(self, config: FrameSyncConfig, *, interpolate: Interpolate) -> None:
+    def __init__(self, config: FrameSyncConfig, *, interpolate: Interpolate, camera_pose: CameraPose | None = None, tf_only: bool = False) -> None:
         self._lock = threading.Lock()
+        self._camera_pose = camera_pose
+        self._tf_only = bool(tf_only and camera_pose is not None)
         self.config = config
         self._images: collections.deque[_Pending] = collections.deque()
         self._depths: collections.deque[_Depth] = collections.deque(maxlen=config.side_buffer)
@@ -363,7 +382,7 @@ class FrameSync:
             elif depth.hw[0] * item.hw[1] != depth.hw[1] * item.hw[0]:
                 return Decision(Kind.DROP, stamp, Reason.DEPTH_ASPECT, f"depth {depth.hw[1]}x{depth.hw[0]} is not registered to the {item.hw[1]}x{item.hw[0]} colour image (different aspect)")
         T = None
-        if missing is None:
+        if missing is None and not self._tf_only:
             res = self.poses.lookup(stamp)
             if res.status is Lookup.OK:
                 T = res.T_world_cam
@@ -375,6 +394,11 @@ class FrameSync:
                     missing = (Reason.NO_POSE, f"no pose within pose_tolerance_s={cfg.pose_tolerance_s} of image stamps after waiting pose_wait_s={cfg.pose_wait_s}: check the pose topic and stamps")
             else:
                 missing = (Reason.NO_POSE, f"no pose for image stamp ({res.status.value}): poses must bracket image stamps within pose_tolerance_s={cfg.pose_tolerance_s}")
+        if missing is None and self._camera_pose is not None:
+            try:
+                T = self._camera_pose(stamp, T, item.payload)
+            except TfError as e:  # wait for TF (a transform in flight, a late /tf_static), then drop
+                missing = (getattr(Reason, _TF_REASONS.get(e.reason, "TF_UNCONNECTED")), f"{e} (after waiting pose_wait_s={cfg.pose_wait_s})")
         if missing is not None:
             if timed_out:
                 return Decision(Kind.DROP, stamp, missing[0], missing[1])

@@ -1,0 +1,137 @@
+"""The mapper from ``/tf`` only, in its own process over real DDS: a converted ``--tf`` bag
+(``map -> camera_link`` on /tf, ``camera_link -> camera_color_optical_frame`` latched on
+/tf_static) is replayed by ``bags.play`` without its pose topic; the node (``pose_source:=tf``)
+has no pose subscription, maps every frame, and its occupancy matches the offline run that reads
+the bag's pose topic. Its ``~/projected_map`` is read as Nav2's static_layer reads a map.
+
+Reliable QoS and sim time: this is about TF, not about best-effort loss (see
+test_ros_best_effort_input.py) on a loaded 2-core machine. Needs tf2_msgs (``make venv``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_tf2_msgs.py)")
+
+FRAMES = 5
+NODE = "tf_mapper"
+BAG_TO_NODE = {"/camera/color/image_raw": "/tfm/image", "/camera/depth/image_raw": "/tfm/depth", "/camera/color/camera_info": "/tfm/camera_info"}
+
+
+@pytest.fixture(scope="module")
+def domain():
+    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 90 + 7)
+    return os.environ["ROS_DOMAIN_ID"]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from bags.convert import convert_sequence
+    from tgsformer_core.data.synthetic import generate_dataset
+
+    root = tmp_path_factory.mktemp("tfmap")
+    generate_dataset(root / "data", 0, 1, frames_per_scene=FRAMES, image_hw=(120, 160), seed=5, workers=1, progress=False)
+    pkl = sorted((root / "data" / "scene_occ" / "global_occ_package").glob("*.pkl"))[0]
+    convert_sequence(pkl, root / "bag", fps=2.0, with_tf=True, progress=False)
+    return root
+
+
+def test_mapping_from_tf_only(scene, domain):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from bags.play import BagPlayer
+    from bags.run import iter_bag_frames, run_bag
+    from msg_conversions.occupancy_grid import grid_from_msg
+    from msg_conversions.pointcloud import occupancy_from_msg
+    from msg_conversions.stamps import stamp_ns_from_msg
+
+    env = dict(os.environ, OMP_NUM_THREADS="1", ROS_DOMAIN_ID=domain)
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", f"__node:={NODE}", "-p", "pose_source:=tf", "-p", "use_sim_time:=true",
+           "-p", "sensor_qos:=reliable", "-p", "frame_policy:=all", "-p", "queue_size:=16", "-p", "map_publish_period_s:=0.5", "-p", "diagnostics_period_s:=0.3"]  # fmt: skip
+    for k in ("image", "depth", "camera_info"):
+        cmd += ["-r", f"{k}:=/tfm/{k}"]
+    log_path = scene / "mapper.log"
+    ctx = rclpy.Context()
+    clouds: dict[int, dict] = {}
+    grids: list = []
+    diag: dict[str, str] = {}
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            rclpy.init(context=ctx)
+            node = rclpy.create_node("tf_tester", context=ctx)
+            node.create_subscription(PointCloud2, f"/{NODE}/occupancy", lambda m: clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), 10)
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            node.create_subscription(OccupancyGrid, f"/{NODE}/projected_map", grids.append, latched)
+            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NODE in st.name], 10)
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            threading.Thread(target=ex.spin, daemon=True).start()
+            deadline = time.monotonic() + 120
+            while (node.count_subscribers("/tfm/image") < 1 or node.count_subscribers("/tf") < 1) and time.monotonic() < deadline:
+                assert proc.poll() is None, log_path.read_text()
+                time.sleep(0.1)
+            assert node.count_subscribers("/tf_static") >= 1, log_path.read_text()
+            assert node.count_subscribers("/camera/pose") == 0 and node.count_subscribers("/pose") == 0
+            player = BagPlayer(scene / "bag", node=node, remap=BAG_TO_NODE, rate=1.0, publish_clock=True, services=False)
+            assert "/tf" not in player.skipped_topics and "/tf_static" not in player.skipped_topics, player.skipped_topics
+            player.wait_for_subscribers(timeout_s=30, topics=list(BAG_TO_NODE.values()) + ["/tf", "/tf_static"])
+            time.sleep(0.5)
+            report = player.play()
+            assert "/camera/pose" not in BAG_TO_NODE  # the pose topic is played under its own name: nobody listens
+            deadline = time.monotonic() + 90
+            while len(clouds) < FRAMES and time.monotonic() < deadline:
+                assert proc.poll() is None, log_path.read_text()
+                time.sleep(0.1)
+            deadline = time.monotonic() + 20
+            while not grids and time.monotonic() < deadline:
+                time.sleep(0.1)
+            text = log_path.read_text()
+            assert len(clouds) == FRAMES, (len(clouds), diag, text)
+            assert int(diag.get("dropped_tf_extrapolation", 0)) == 0 and int(diag.get("dropped_tf_unconnected", 0)) == 0, diag
+            assert int(diag.get("received_tf", 0)) >= FRAMES, diag
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            rclpy.try_shutdown(context=ctx)
+
+    # the same frames mapped offline from the bag's pose topic: TF composition gives the same poses
+    import torch
+
+    torch.set_num_threads(1)
+    offline = run_bag(scene / "bag", progress=False, keep_occupancy=True)
+    assert set(clouds) == set(offline.occupancy)
+    inter = union = 0
+    for stamp, off in offline.occupancy.items():
+        a = set(map(tuple, np.round(clouds[stamp]["xyz"] / 0.08).astype(int).tolist()))
+        b = set(map(tuple, np.round(off["centers"] / 0.08).astype(int).tolist()))
+        inter, union = inter + len(a & b), union + len(a | b)
+    assert union > 0 and inter / union >= 0.99, inter / max(union, 1)  # float64 TF composition vs the pose message: ~1e-16 apart
+
+    # ~/projected_map as Nav2's static_layer reads it: row-major, values 0 / 100 / -1, origin + (i + 0.5) * resolution
+    msg = grids[-1]
+    data, origin, res = grid_from_msg(msg)
+    assert msg.header.frame_id == "map" and res == pytest.approx(0.08)
+    assert set(np.unique(data).tolist()) <= {-1, 0, 100} and (data == 0).any() and (data == 100).any()
+    for fr in iter_bag_frames(scene / "bag"):  # every camera position was seen free (rays leave from it)
+        ix, iy = np.floor((fr.T_world_cam[:2, 3] - np.asarray(origin)) / res).astype(int)
+        near = data[max(0, iy - 1) : iy + 2, max(0, ix - 1) : ix + 2]
+        assert (near == 0).any(), (fr.T_world_cam[:3, 3], near)
