@@ -94,6 +94,7 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
     log_path = tmp_path / "mapper.log"
     values: dict[str, str] = {}
     ctx = rclpy.Context()
+    executors: list = []
     with log_path.open("w") as log:
         node_proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
@@ -109,6 +110,7 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
             tester.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
             ex = SingleThreadedExecutor(context=ctx)
             ex.add_node(tester)
+            executors.append(ex)
             threading.Thread(target=ex.spin, daemon=True).start()
             deadline = time.monotonic() + 120
             while not values and time.monotonic() < deadline:
@@ -130,6 +132,7 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
                 time.sleep(0.2)
             text = log_path.read_text()
             got = {k: get(k) for k in ("received_image", "received_depth", "received_camera_info", "received_pose", "frames_processed", "frames_skipped", "frames_dropped", "lost_image", "lost_depth")}
+            print(f"sent {FRAMES}: {got}", {k: v for k, v in values.items() if k.startswith("dropped_") and v != "0"})
             assert "Fast DDS profile" in text and "applied" in text, text  # the node says what it did
             assert got["received_image"] >= 0.95 * FRAMES and got["received_depth"] >= 0.95 * FRAMES, (got, text)
             assert got["frames_processed"] >= 1, (got, text)
@@ -140,4 +143,6 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
                 node_proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 node_proc.kill()
+            for ex in executors:
+                ex.shutdown()
             rclpy.try_shutdown(context=ctx)
