@@ -15,8 +15,8 @@ $(STAMP): requirements.lock setup.py
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
-demo: venv
-	$(PY) -m tgsformer_ros.cli demo
+demo: venv   # make demo TF=1: the camera pose from /tf + /tf_static instead of the pose topic
+	$(PY) -m tgsformer_ros.cli demo $(if $(TF),--tf)
 
 test: venv
 	$(PY) -m pytest -q tests

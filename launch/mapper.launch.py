@@ -3,6 +3,14 @@
     ros2 launch tgsformer_ros mapper.launch.py \
         image:=/camera/color/image_raw depth:=/camera/aligned_depth_to_color/image_raw \
         camera_info:=/camera/color/camera_info pose:=/vio/odometry pose_type:=Odometry
+
+    # camera pose from TF (map -> odom -> base_link from localisation, base_link -> camera_* from
+    # robot_state_publisher / the camera driver on /tf_static):
+    ros2 launch tgsformer_ros mapper.launch.py pose_source:=tf   # camera_frame (default: the image's frame_id) in params_file
+
+The node's own process gets FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE =
+config/fastdds_large_data.xml (UDP-only input with a large receive buffer, so large best-effort
+images are not lost; ``dds_profile:=''`` leaves Fast DDS on its defaults).
 """
 
 from launch import LaunchDescription
@@ -21,6 +29,9 @@ def generate_launch_description() -> LaunchDescription:
         "pose_type": "PoseStamped",
         "params_file": PathJoinSubstitution([FindPackageShare("tgsformer_ros"), "config", "mapper.yaml"]),
         "use_sim_time": "false",
+        "pose_source": "topic",
+        "map_frame": "map",
+        "dds_profile": PathJoinSubstitution([FindPackageShare("tgsformer_ros"), "config", "fastdds_large_data.xml"]),
     }
     decls = [DeclareLaunchArgument(k, default_value=v) for k, v in args.items()]
     node = Node(
@@ -30,8 +41,9 @@ def generate_launch_description() -> LaunchDescription:
         output="screen",
         parameters=[
             LaunchConfiguration("params_file"),
-            {"pose_type": LaunchConfiguration("pose_type"), "use_sim_time": LaunchConfiguration("use_sim_time")},
+            {k: LaunchConfiguration(k) for k in ("pose_type", "use_sim_time", "pose_source", "map_frame")},
         ],
+        additional_env={"FASTRTPS_DEFAULT_PROFILES_FILE": LaunchConfiguration("dds_profile"), "FASTDDS_DEFAULT_PROFILES_FILE": LaunchConfiguration("dds_profile")},
         remappings=[(k, LaunchConfiguration(k)) for k in ("image", "depth", "camera_info", "pose")],
     )
     return LaunchDescription([*decls, node])

@@ -56,9 +56,9 @@ def apply_profile(environ=os.environ) -> str | None:
         return f"{OPT_OUT}={environ[OPT_OUT]}: the shipped Fast DDS profile is not applied"
     if not uses_fastdds(environ):
         return None
-    chosen = next((v for v in PROFILE_VARS if environ.get(v)), None)
-    if chosen:
-        return f"Fast DDS profile from {chosen}={environ[chosen]} (the user's; the shipped one is not applied)"
+    chosen = next((v for v in PROFILE_VARS if v in environ), None)
+    if chosen:  # the user's choice, an empty value included (= Fast DDS's defaults)
+        return f"Fast DDS profile from {chosen}={environ[chosen]!r} (the user's; the shipped one is not applied)"
     path = profile_path()
     if path is None:
         return None

@@ -30,8 +30,9 @@ REMAPS = {
 }
 
 
-def make_demo_bag(out: Path, seed: int = 2026, frames: int = 30, fps: float = 3.0, image_hw=(240, 320)) -> tuple[Path, Path]:
-    """Generate one synthetic room (its val split) and convert it. Returns ``(bag, global_pkl)``."""
+def make_demo_bag(out: Path, seed: int = 2026, frames: int = 30, fps: float = 3.0, image_hw=(240, 320), with_tf: bool = False) -> tuple[Path, Path]:
+    """Generate one synthetic room (its val split) and convert it (``with_tf``: with /tf and
+    /tf_static). Returns ``(bag, global_pkl)``."""
     from bags.convert import convert_sequence
     from tgsformer_core.data.synthetic import generate_dataset
 
@@ -41,17 +42,24 @@ def make_demo_bag(out: Path, seed: int = 2026, frames: int = 30, fps: float = 3.
     pkls = sorted((data / "scene_occ" / "global_occ_package").glob("*.pkl"))
     if not pkls:
         raise RuntimeError(f"demo: the generator wrote no scene under {data}")
-    bag = out / "room_bag"
+    bag = out / ("room_bag_tf" if with_tf else "room_bag")
     if not bag.exists():
-        convert_sequence(pkls[0], bag, fps=fps, progress=False)
+        convert_sequence(pkls[0], bag, fps=fps, progress=False, with_tf=with_tf)
     return bag, pkls[0]
 
 
-def mapper_command(rrd: Path, map_path: Path, checkpoint: str | None, extra: list[str] | None = None) -> list[str]:
+def input_topics(with_tf: bool = False) -> dict[str, str]:
+    """The mapper's inputs and their bag topics; with TF the pose comes from /tf + /tf_static."""
+    return {k: v for k, v in REMAPS.items() if not (with_tf and k == "pose")}
+
+
+def mapper_command(rrd: Path, map_path: Path, checkpoint: str | None, extra: list[str] | None = None, with_tf: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", f"rerun:=save:{rrd}", "-p", f"map_path:={map_path}", "-p", "queue_size:=8"]
     if checkpoint:
         cmd += ["-p", f"checkpoint:={checkpoint}"]
-    for name, topic in REMAPS.items():
+    if with_tf:
+        cmd += ["-p", "pose_source:=tf"]
+    for name, topic in input_topics(with_tf).items():
         cmd += ["-r", f"{name}:={topic}"]
     return cmd + list(extra or [])
 
@@ -103,7 +111,7 @@ def score_saved_map(map_path: Path, global_pkl: Path) -> dict[str, Any]:
     return {"metrics": metrics.compute(), "memory_primitives": len(mem), "memory_bytes": mem.nbytes()}
 
 
-def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames: int = 30, fps: float = 3.0, timeout_s: float = 240.0, progress: bool = True) -> dict[str, Any]:
+def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames: int = 30, fps: float = 3.0, timeout_s: float = 240.0, progress: bool = True, with_tf: bool = False) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -113,7 +121,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     print(f"[1/5] generating a synthetic room and its bag in {out} ...", flush=True)
-    bag, global_pkl = make_demo_bag(out, frames=frames, fps=fps)
+    bag, global_pkl = make_demo_bag(out, frames=frames, fps=fps, with_tf=with_tf)
     rrd, map_path = out / "demo.rrd", out / "map.safetensors"
     for p in (rrd, map_path):
         if p.exists():
@@ -123,7 +131,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     print("[2/5] starting the mapper node (shipped tiny model) ...", flush=True)
     log_file = (out / "mapper.log").open("w")
-    proc = subprocess.Popen(mapper_command(rrd, map_path, checkpoint), env=env, stdout=log_file, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(mapper_command(rrd, map_path, checkpoint, with_tf=with_tf), env=env, stdout=log_file, stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node("tgsformer_demo")
     watcher = _Watcher(node)
@@ -141,7 +149,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
             if time.monotonic() > deadline:
                 raise RuntimeError("demo: the mapper did not subscribe within 120 s")
             time.sleep(0.1)
-        if not player.wait_for_subscribers(timeout_s=30, topics=list(REMAPS.values())):
+        if not player.wait_for_subscribers(timeout_s=30, topics=list(input_topics(with_tf).values()) + (["/tf", "/tf_static"] if with_tf else [])):
             raise RuntimeError("demo: the mapper did not match every input topic within 30 s")
         time.sleep(0.5)
         print(f"[3/5] replaying {frames} frames at {fps * rate:g} frames/s through rclpy with /clock ...", flush=True)
@@ -232,9 +240,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped tiny model)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--tf", action="store_true", help="camera pose from /tf + /tf_static (pose_source:=tf) instead of the pose topic; needs tf2_msgs (make venv builds it)")
     args = p.parse_args(argv)
     try:
-        run_demo(Path(args.out), rate=args.rate, checkpoint=args.checkpoint, frames=args.frames, fps=args.fps, progress=args.progress)
+        run_demo(Path(args.out), rate=args.rate, checkpoint=args.checkpoint, frames=args.frames, fps=args.fps, progress=args.progress, with_tf=args.tf)
     except RuntimeError as e:
         print(str(e), file=sys.stderr)
         return 1
