@@ -5,10 +5,12 @@
   Why: between two processes on one machine Fast DDS uses shared memory by default, and a
   best-effort sample larger than the writer's shared-memory segment (512 KiB by default; a 640x480
   bgr8 image is 900 KiB, 32FC1 depth 1.2 MiB) is lost most of the time: measured here, 16 of 30
-  colour and 9 of 30 depth frames at 5 Hz reached a plain subscriber. The segment belongs to the
+  colour and 9 of 30 depth frames at 5 Hz reached a plain subscriber (Jazzy wheels). The segment belongs to the
   *publisher* (the camera driver), which the node cannot configure. With this profile the node's
   participant offers only UDPv4 locators, so publishers send to it over loopback UDP, with a
-  16 MiB socket receive buffer for the fragments: 30 of 30 and 30 of 30.
+  16 MiB socket receive buffer for the fragments: 30 of 30 and 30 of 30. Through the node
+  (tests/test_ros_best_effort_input.py, 40 frames of 640x480 RGB-D at 5 Hz): 40 / 40 colour and
+  depth with this profile, 13 / 16 of 40 without it (Jazzy wheels).
 
   The kernel caps the buffer at net.core.rmem_max: raise it (the node warns when it is below
   4 MiB):   sudo sysctl -w net.core.rmem_max=16777216
