@@ -261,5 +261,6 @@ def test_config_refuses_non_finite_and_out_of_domain_values(field, value):
 def test_reason_names_are_unique_and_classified():
     values = [r.value for r in Reason]
     assert len(values) == len(set(values))
-    assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT}
+    assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT,
+                                             Reason.DEPTH_UNREGISTERED, Reason.TF_EXTRAPOLATION, Reason.TF_UNCONNECTED, Reason.POSE_FRAME}  # fmt: skip
     assert {r for r in Reason if r.is_skip} == {Reason.RATE, Reason.SUPERSEDED, Reason.KEYFRAME}
