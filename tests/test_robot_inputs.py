@@ -48,7 +48,7 @@ def feed(sync: FrameSync, stamp: int, steady: int = 0, frame: str = "cam") -> No
 
 
 def test_tf_pose_retries_while_in_flight_then_maps_interpolated():
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     tree.set_transform("base", "cam", T_BASE_CAM, static=True)
     tree.set_transform("map", "base", Tx(0.0), T0 - 100 * MS)
     sync = sync_from_tf(tree)
@@ -69,7 +69,7 @@ def test_tf_pose_retries_while_in_flight_then_maps_interpolated():
     ],
 )
 def test_tf_failures_drop_by_reason_after_pose_wait(build, reason):
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     tree.set_transform("base", "cam", T_BASE_CAM, static=True)
     build(tree)
     sync = sync_from_tf(tree)
@@ -81,7 +81,7 @@ def test_tf_failures_drop_by_reason_after_pose_wait(build, reason):
 
 
 def test_topic_pose_of_base_in_odom_composed_with_tf():
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     tree.set_transform("map", "odom", Tx(5.0), static=True)
     tree.set_transform("base", "cam", T_BASE_CAM, static=True)
     frames = {"frame": ("odom", "base")}
@@ -129,7 +129,7 @@ def test_camera_matrix_prefers_P_and_notes_distortion_without_warning():
 
 
 def test_depth_registration():
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     tree.set_transform("camera_link", "camera_color_optical_frame", T_BASE_CAM, static=True)
     T_depth = T_BASE_CAM.copy()
     T_depth[1, 3] = 0.015  # a RealSense-like 15 mm baseline

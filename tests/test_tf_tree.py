@@ -1,4 +1,4 @@
-"""tgsformer_core.runtime.tf_tree against hand-computed chains: a static and a dynamic link,
+"""tgsformer_core.runtime.tf_tree (with the node's SE(3) interpolation) against hand-computed chains: a static and a dynamic link,
 interpolation between bracketing samples, extrapolation and unconnected errors, bounded history."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from tgsformer_core.runtime.tf_tree import TF_EXTRAPOLATION, TF_UNCONNECTED, TfError, TransformTree, _R_from_quat
+from msg_conversions.poses import interpolate_pose, rotation_from_quat_wxyz
+from tgsformer_core.runtime.tf_tree import TF_EXTRAPOLATION, TF_UNCONNECTED, TfError, TransformTree
 
 S = 1_000_000_000
 
@@ -27,7 +28,7 @@ T_BASE_CAM = np.array([[0, 0, 1, 0.1], [-1, 0, 0, 0.0], [0, -1, 0, 0.5], [0, 0, 
 
 @pytest.fixture
 def robot() -> TransformTree:
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     tree.set_transform("map", "odom", T_of(0.0, (0.0, 1.0, 0.0)), static=True)
     tree.set_transform("odom", "base_link", T_of(0.0, (1.0, 0.0, 0.0)), 1 * S)
     tree.set_transform("odom", "base_link", T_of(math.pi / 2, (3.0, 0.0, 0.0)), 2 * S)
@@ -90,14 +91,14 @@ def test_unconnected_and_unknown(robot):
 
 
 def test_bounded_history_and_out_of_order():
-    tree = TransformTree(cache_time_ns=2 * S, max_samples=100)
+    tree = TransformTree(cache_time_ns=2 * S, max_samples=100, interpolate=interpolate_pose)
     for k in (3, 1, 2, 0, 4, 5):  # out of order
         tree.set_transform("odom", "base", T_of(0.0, (float(k), 0, 0)), k * S)
     np.testing.assert_allclose(tree.lookup("odom", "base", int(4.5 * S))[:3, 3], [4.5, 0, 0])
     with pytest.raises(TfError) as e:  # 2 s behind the newest (5 s) is the oldest kept
         tree.lookup("odom", "base", int(2.5 * S))
     assert e.value.reason == TF_EXTRAPOLATION
-    tree2 = TransformTree(cache_time_ns=100 * S, max_samples=3)
+    tree2 = TransformTree(cache_time_ns=100 * S, max_samples=3, interpolate=interpolate_pose)
     for k in range(10):
         tree2.set_transform("odom", "base", T_of(0.0, (float(k), 0, 0)), k * S)
     assert not tree2.can_transform("odom", "base", 6 * S) and tree2.can_transform("odom", "base", 7 * S)
@@ -106,13 +107,13 @@ def test_bounded_history_and_out_of_order():
 def test_random_chains_match_brute_force_composition():
     rng = np.random.default_rng(3)
     for n in (1, 2, 5):
-        tree = TransformTree()
+        tree = TransformTree(interpolate=interpolate_pose)
         Ts0, Ts1 = [], []
         for i in range(n):
             q = rng.normal(size=4)
             q /= np.linalg.norm(q)
             A = np.eye(4)
-            A[:3, :3], A[:3, 3] = _R_from_quat(q), rng.normal(size=3)
+            A[:3, :3], A[:3, 3] = rotation_from_quat_wxyz(q), rng.normal(size=3)
             tree.set_transform(f"f{i}", f"f{i + 1}", A, 10 * S)
             tree.set_transform(f"f{i}", f"f{i + 1}", A, 20 * S)  # constant: interpolation is exact
             Ts0.append(A)
@@ -123,7 +124,7 @@ def test_random_chains_match_brute_force_composition():
 
 
 def test_bad_input_is_rejected():
-    tree = TransformTree()
+    tree = TransformTree(interpolate=interpolate_pose)
     with pytest.raises(ValueError, match="itself"):
         tree.set_transform("a", "a", np.eye(4))
     with pytest.raises(ValueError, match="NaN"):
@@ -150,7 +151,7 @@ def test_topic_pose_composition(robot):
         camera_pose_from_topic(robot.lookup, "map", "camera_optical", want, "vio_world", None, t)
     assert e.value.reason == POSE_FRAME_MISMATCH and "vio_world" in str(e.value)
     # body != camera and no TF link: the extrinsic parameter is used, else an error
-    bare = TransformTree()
+    bare = TransformTree(interpolate=interpolate_pose)
     T_map_body = T_of(0.3, (1.0, 2.0, 0.0))
     np.testing.assert_allclose(camera_pose_from_topic(bare.lookup, "map", "cam", T_map_body, "map", "body", t, T_body_cam=T_BASE_CAM), T_map_body @ T_BASE_CAM)
     with pytest.raises(TfError) as e:

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msg_conversions.errors import ConversionError
-from msg_conversions.poses import T_world_cam_from_msg
+from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
 from tgsformer_core.runtime.tf_tree import TF_EXTRAPOLATION, TF_UNCONNECTED, TfError, TransformTree
 
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
@@ -80,7 +80,7 @@ class TfListener:
             except ImportError:
                 if use_tf2_ros:
                     raise
-        self.tree = TransformTree(int(cache_time_s * 1e9)) if self._tf2 is None else None
+        self.tree = TransformTree(int(cache_time_s * 1e9), interpolate=interpolate_pose) if self._tf2 is None else None
         if self._tf2 is None:
             node.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, False), TF_QOS, callback_group=callback_group)
             node.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, True), TF_STATIC_QOS, callback_group=callback_group)

@@ -7,14 +7,16 @@ holds ``T_parent_child`` (``[4, 4] float64``, maps child coordinates to parent c
 
 :meth:`TransformTree.lookup` gives ``T_target_source`` at a stamp: it walks both frames up to their
 common ancestor and composes the edges, each evaluated at the stamp by SE(3) interpolation between
-its two bracketing samples (translation lerped, rotation slerped on the shortest arc). It never
+its two bracketing samples (translation lerped, rotation slerped on the shortest arc: the
+``interpolate`` function passed in, ``msg_conversions.poses.interpolate_pose`` in the node, as for
+:class:`~tgsformer_core.runtime.pose_buffer.PoseBuffer`, so there is one copy of the maths). It never
 extrapolates: a stamp outside an edge's history raises :class:`TfError` with reason
 ``tf_extrapolation`` (``newer`` tells "wait for more" from "too old"); frames without a common
 ancestor raise reason ``tf_unconnected``. Stamp ``0`` means "the latest time every dynamic edge on
 the path has", as in tf2.
 
-Quaternions here are ``(w, x, y, z)``; converting ROS ``(x, y, z, w)`` messages happens in
-``msg_conversions.poses``, never here. Thread-safe (one lock).
+No quaternions here: transforms are ``[4, 4]`` matrices; converting ROS messages happens in
+``msg_conversions.poses``. Thread-safe (one lock).
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["POSE_FRAME_MISMATCH", "TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "camera_pose_from_tf", "camera_pose_from_topic", "interpolate_T", "slerp_wxyz"]
+from tgsformer_core.runtime.pose_buffer import Interpolate
+
+__all__ = ["POSE_FRAME_MISMATCH", "TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "camera_pose_from_tf", "camera_pose_from_topic"]
 
 TF_EXTRAPOLATION = "tf_extrapolation"
 TF_UNCONNECTED = "tf_unconnected"
@@ -46,58 +50,7 @@ class TfError(LookupError):
         self.newer = newer
 
 
-# ---------------------------------------------------------------------------- SE(3) helpers
-
-
-def _quat_from_R(R: np.ndarray) -> np.ndarray:
-    """``[3, 3]`` rotation -> unit ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr >= max(R[0, 0], R[1, 1], R[2, 2]):
-        s = 2.0 * np.sqrt(max(1.0 + tr, 0.0))
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
-        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] >= R[2, 2]:
-        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q) / np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
-def _R_from_quat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def slerp_wxyz(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Shortest-arc slerp of unit quaternions ``[4] (w, x, y, z)``; normalised lerp when parallel."""
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:
-        q1, dot = -q1, -dot
-    if dot > 1.0 - 1e-12:
-        q = (1.0 - alpha) * q0 + alpha * q1
-    else:
-        theta = np.arccos(min(dot, 1.0))
-        q = (np.sin((1.0 - alpha) * theta) * q0 + np.sin(alpha * theta) * q1) / np.sin(theta)
-    return q / np.linalg.norm(q)
-
-
-def interpolate_T(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
-    """``[4, 4]`` rigid transforms -> the one ``alpha`` in [0, 1] of the way (lerp + slerp)."""
-    out = np.eye(4)
-    out[:3, :3] = _R_from_quat(slerp_wxyz(_quat_from_R(T0[:3, :3]), _quat_from_R(T1[:3, :3]), alpha))
-    out[:3, 3] = (1.0 - alpha) * T0[:3, 3] + alpha * T1[:3, 3]
-    return out
+# ---------------------------------------------------------------------------- helpers
 
 
 def _inverse(T: np.ndarray) -> np.ndarray:
@@ -132,7 +85,7 @@ class _Edge:
     transforms: list[np.ndarray] = field(default_factory=list)
     """``T_parent_child [4, 4]`` per stamp."""
 
-    def at(self, stamp_ns: int, child: str) -> np.ndarray:
+    def at(self, stamp_ns: int, child: str, interpolate: Interpolate) -> np.ndarray:
         if self.static:
             return self.transforms[0]
         i = bisect.bisect_left(self.stamps, stamp_ns)
@@ -143,20 +96,23 @@ class _Edge:
         if i == 0:
             raise TfError(TF_EXTRAPOLATION, f"lookup at {stamp_ns} ns is older than the oldest kept transform {self.parent} -> {child} ({self.stamps[0]} ns, {(self.stamps[0] - stamp_ns) / 1e6:.1f} ms before)")
         t0, t1 = self.stamps[i - 1], self.stamps[i]
-        return interpolate_T(self.transforms[i - 1], self.transforms[i], (stamp_ns - t0) / (t1 - t0))
+        return interpolate(self.transforms[i - 1], t0, self.transforms[i], t1, stamp_ns)
 
 
 class TransformTree:
     """Static and dynamic transforms between named frames; lookups at a stamp.
 
     Args:
+        interpolate: SE(3) interpolation between two bracketing samples (see
+            :data:`~tgsformer_core.runtime.pose_buffer.Interpolate`).
         cache_time_ns: a dynamic edge keeps samples at most this much older than its newest one
             (tf2's default cache is 10 s).
         max_samples: hard bound on the samples kept per dynamic edge (a 1 kHz publisher with a
             long cache would otherwise grow without bound).
     """
 
-    def __init__(self, cache_time_ns: int = 10_000_000_000, max_samples: int = 10_000) -> None:
+    def __init__(self, cache_time_ns: int = 10_000_000_000, max_samples: int = 10_000, *, interpolate: Interpolate) -> None:
+        self.interpolate = interpolate
         if cache_time_ns <= 0 or max_samples < 2:
             raise ValueError(f"cache_time_ns must be > 0 and max_samples >= 2, got {cache_time_ns}, {max_samples}")
         self.cache_time_ns = int(cache_time_ns)
@@ -250,10 +206,10 @@ class TransformTree:
             # compose up both branches: T_common_source = T_common_a @ ... @ T_parent_source
             T_cs = np.eye(4)
             for f in path_s:  # path_s[0] = source, its edge gives T_parent_source
-                T_cs = self._edges[f].at(stamp_ns, f) @ T_cs
+                T_cs = self._edges[f].at(stamp_ns, f, self.interpolate) @ T_cs
             T_ct = np.eye(4)
             for f in path_t:
-                T_ct = self._edges[f].at(stamp_ns, f) @ T_ct
+                T_ct = self._edges[f].at(stamp_ns, f, self.interpolate) @ T_ct
             return _inverse(T_ct) @ T_cs
 
     def can_transform(self, target: str, source: str, stamp_ns: int = 0) -> bool:
