@@ -1,13 +1,21 @@
 """The TGSFormer mapper node: posed RGB(-D) frames in, semantic occupancy out.
 
 Inputs (relative names, remap them): ``image`` (sensor_msgs/Image), ``depth`` (sensor_msgs/Image,
-registered to ``image``; needed by the ``tiny`` preset), ``camera_info`` (of ``image``) and
-``pose`` (``pose_type``: PoseStamped | PoseWithCovarianceStamped | Odometry | TransformStamped,
-camera optical frame -> ``map_frame``).
+registered to ``image``; needed by the ``tiny`` preset), ``camera_info`` (of ``image``; its ``P``)
+and the camera pose: ``pose_source: topic`` reads ``pose`` (``pose_type``: PoseStamped |
+PoseWithCovarianceStamped | Odometry | TransformStamped), composed with TF when its header frame
+is not ``map_frame`` or its child frame is not the camera; ``pose_source: tf`` looks up
+``map_frame <- camera_frame`` in ``/tf`` + ``/tf_static`` (:mod:`tgsformer_ros.tf_buffer`).
 
 Outputs (all in ``map_frame``, stamped with the input stamp): ``~/occupancy`` (PointCloud2, the
-frame's local grid, occupied voxels), ``~/map`` and ``~/map_markers`` (latched: reliable +
-transient_local, every ``map_publish_period_s``), ``~/gaussians`` (optional), diagnostics.
+frame's local grid, occupied voxels), ``~/map``, ``~/map_markers`` and ``~/projected_map``
+(nav_msgs/OccupancyGrid for Nav2; latched: reliable + transient_local, every
+``map_publish_period_s``), ``~/projected_map_updates``, ``~/gaussians`` (optional), diagnostics.
+
+``main`` points Fast DDS at ``config/fastdds_large_data.xml`` before ``rclpy.init`` (large
+best-effort images are otherwise lost in shared memory; :mod:`tgsformer_ros.dds`) and spins a
+multi-threaded executor: sensor callbacks are in a reentrant group and drain while a service or
+timer callback waits for the model.
 Services: ``~/reset`` and ``~/save_map`` (std_srvs/Trigger).
 
 Structure (as isaac_ros_nvblox's node): subscription callbacks only validate cheaply and queue
