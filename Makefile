@@ -26,8 +26,8 @@ torch:
 	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH)
 	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH) --check
 
-demo: venv
-	$(PY) -m tgsformer_ros.cli demo
+demo: venv   # make demo TF=1: the camera pose from /tf + /tf_static instead of the pose topic
+	$(PY) -m tgsformer_ros.cli demo $(if $(TF),--tf)
 
 test: venv
 	$(PY) -m pytest -q tests
