@@ -26,6 +26,7 @@ import json
 import math
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Sequence
 
@@ -48,6 +49,50 @@ _SLOT_BITS = 32
 _SLOT_MASK = (1 << _SLOT_BITS) - 1
 _EPOCH_MOD = 1 << 30
 _TENSOR_NAMES = ("means", "scales", "rotations", "opacities", "sem_logits")
+
+
+@dataclass
+class MemoryChanges:
+    """Primitives written or removed by the memory, for consumers that cache derived data
+    (the block-sparse global map re-splats only the blocks these primitives can reach).
+
+    One row per primitive removed (its values before removal) or written (its new values);
+    a primitive replaced by a merge appears as both. Rows carry only what bounds a primitive's
+    reach: a Gaussian's ``radius_sigma`` ellipsoid lies inside ``mean +- radius_sigma *
+    max_scale_m`` on every axis (the covariance's diagonal is at most the largest scale squared).
+    """
+
+    means: Tensor  # [K, 3] world metres
+    max_scale_m: Tensor  # [K] largest of the three scales, metres
+    n_removed: int
+    n_written: int
+    reset: bool = False
+    """True: the memory was reset (or replaced) before these rows; every derived cache is stale."""
+
+    @staticmethod
+    def empty(device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32, reset: bool = False) -> "MemoryChanges":
+        return MemoryChanges(torch.zeros(0, 3, device=device, dtype=dtype), torch.zeros(0, device=device, dtype=dtype), 0, 0, reset)
+
+    @staticmethod
+    def cat(parts: "Sequence[MemoryChanges]") -> "MemoryChanges":
+        """Concatenate in order; a reset in part ``i`` drops the rows of parts before it."""
+        start = 0
+        for i, c in enumerate(parts):
+            if c.reset:
+                start = i
+        kept = list(parts[start:])
+        if not kept:
+            return MemoryChanges.empty()
+        return MemoryChanges(
+            torch.cat([c.means for c in kept]),
+            torch.cat([c.max_scale_m for c in kept]),
+            sum(c.n_removed for c in kept),
+            sum(c.n_written for c in kept),
+            any(c.reset for c in parts),
+        )
+
+    def __len__(self) -> int:
+        return int(self.means.shape[0])
 
 
 def _positive(name: str, value: float) -> float:
@@ -128,6 +173,8 @@ class GaussianMemory:
             raise ValueError(f"initial_capacity: expected an int >= 1, got {initial_capacity!r}")
         self._initial_capacity = initial_capacity
         self._epoch = 0
+        self._journal: list[MemoryChanges] | None = None  # None: not tracking (see track_changes)
+        self._last_update: MemoryChanges | None = None
         self._alloc_storage(initial_capacity)
 
     # -- storage ---------------------------------------------------------------------------
@@ -191,11 +238,23 @@ class GaussianMemory:
             yield cell, s[i : i + n]
             i += n
 
-    def _write(self, gs: GaussianSet, packed: Tensor) -> None:
-        """Insert ``gs`` (validated, one per voxel, no collision with stored) at fresh slots."""
+    def _record(self, means: Tensor, scales: Tensor, removed: bool) -> None:
+        if self._journal is None and self._last_update is None:
+            return
+        c = MemoryChanges(means.clone(), scales.max(-1).values, int(removed) * means.shape[0], int(not removed) * means.shape[0])
+        if self._journal is not None:
+            self._journal.append(c)
+        if self._last_update is not None:
+            self._last_update = MemoryChanges.cat([self._last_update, c])
+
+    def _write(self, gs: GaussianSet, packed: Tensor, record: bool = True) -> Tensor:
+        """Insert ``gs`` (validated, one per voxel, no collision with stored) at fresh slots;
+        returns them (``[k] int64``)."""
         k = len(gs)
         if k == 0:
-            return
+            return torch.zeros(0, dtype=torch.int64, device=self.device)
+        if record:
+            self._record(gs.means, gs.scales, removed=False)
         slots = self._alloc(k)
         cells = self._cell_of(packed)
         self._means[slots] = gs.means
@@ -215,12 +274,15 @@ class GaussianMemory:
                 self._cell_slots[cell] = set(group)
             else:
                 bucket.update(group)
+        return slots
 
-    def _remove(self, slots: Tensor) -> None:
+    def _remove(self, slots: Tensor, record: bool = True) -> None:
         """Free live ``slots: [k] int64`` (unique)."""
         k = slots.numel()
         if k == 0:
             return
+        if record:
+            self._record(self._means[slots], self._scales[slots], removed=True)
         self._alive[slots] = False
         self._free[self._n_free : self._n_free + k] = slots
         self._n_free += k
@@ -379,7 +441,7 @@ class GaussianMemory:
             cells = pack_keys(grid).tolist()
         return self._slots_in_cells(cells)
 
-    def update(self, handles: Tensor, fused: GaussianSet) -> None:
+    def update(self, handles: Tensor, fused: GaussianSet) -> MemoryChanges:
         """Replace the primitives ``handles`` (``[K] int64`` from :meth:`query_fov`) by ``fused``.
 
         ``fused`` is typically the CAVF output over the local and retrieved primitives. Any fused
@@ -389,12 +451,17 @@ class GaussianMemory:
         holds at most one primitive per voxel. Inputs are detached and moved to the memory's
         device / dtype; every handle becomes invalid afterwards.
 
+        Returns:
+            what changed: every primitive removed (the handles' and any stored one merged into a
+            fused primitive) and every primitive written, as :class:`MemoryChanges` rows.
+
         Raises:
             ValueError: stale / unknown / duplicate handles, wrong feature dim, or means beyond the
                 key range; the memory is unchanged then.
         """
         slots = self._resolve_handles(handles)
         gs, packed = self._check_set(fused, "fused")
+        self._last_update = MemoryChanges.empty(self.device, self.dtype)
         self._remove(slots)
         # Merge until no voxel holds two primitives; each pass strictly lowers the count, and a
         # second pass only happens when a merged mean rounds across a voxel face.
@@ -413,10 +480,106 @@ class GaussianMemory:
             packed = pack_keys(voxel_keys(gs.means, self.voxel_size_m))
         self._write(gs, packed)
         self._epoch = (self._epoch + 1) % _EPOCH_MOD
+        changes, self._last_update = self._last_update, None
+        return changes
 
-    def insert(self, gs: GaussianSet) -> None:
+    def insert(self, gs: GaussianSet) -> MemoryChanges:
         """Add primitives (merged into any stored primitive of the same voxel): ``update`` with no handles."""
-        self.update(torch.zeros(0, dtype=torch.int64, device=self.device), gs)
+        return self.update(torch.zeros(0, dtype=torch.int64, device=self.device), gs)
+
+    # -- change tracking, region queries, exact paging ---------------------------------------
+    def track_changes(self, enabled: bool = True) -> None:
+        """Start (or stop) keeping a journal of every primitive written or removed, drained by
+        :meth:`drain_changes`. Starting records the current content as written rows, so the
+        consumer's first drain covers the whole memory."""
+        if not enabled:
+            self._journal = None
+            return
+        self._journal = [MemoryChanges.empty(self.device, self.dtype, reset=True)]
+        live = self._live_slots()
+        if live.numel():
+            self._journal.append(MemoryChanges(self._means[live].clone(), self._scales[live].max(-1).values, 0, int(live.numel())))
+
+    @property
+    def tracking_changes(self) -> bool:
+        return self._journal is not None
+
+    def drain_changes(self) -> MemoryChanges:
+        """Everything written / removed since the previous drain (or since :meth:`track_changes`);
+        ``reset=True`` when a :meth:`reset` happened in between."""
+        if self._journal is None:
+            raise RuntimeError("drain_changes: call track_changes() first")
+        out, self._journal = MemoryChanges.cat(self._journal), []
+        return out
+
+    def slots_in_box(self, lo_m: Sequence[float], hi_m: Sequence[float]) -> Tensor:
+        """``[K] int64`` sorted slots of the stored primitives whose mean lies in the closed box
+        ``lo_m <= mean <= hi_m`` (world metres); cost proportional to the hash cells it meets."""
+        if self._n_live == 0:
+            return torch.zeros(0, dtype=torch.int64, device=self.device)
+        v, r = self.voxel_size_m, self._cell_voxels
+        lim = (1 << 20) - 1
+        lo = [max(-lim, math.floor(math.floor(float(x) / v) / r)) for x in lo_m]
+        hi = [min(lim, math.floor(math.floor(float(x) / v) / r)) for x in hi_m]
+        n_box = math.prod(max(0, h - l + 1) for l, h in zip(lo, hi))
+        if n_box == 0:
+            return torch.zeros(0, dtype=torch.int64, device=self.device)
+        if n_box > len(self._cell_slots):
+            occupied = torch.tensor(list(self._cell_slots), dtype=torch.int64)
+            c3 = unpack_keys(occupied)
+            cells = occupied[((c3 >= torch.tensor(lo)) & (c3 <= torch.tensor(hi))).all(1)].tolist()
+        else:
+            axes = [torch.arange(l, h + 1, dtype=torch.int64) for l, h in zip(lo, hi)]
+            cells = pack_keys(torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)).tolist()
+        cand = self._slots_in_cells(cells)
+        if cand.numel() == 0:
+            return cand
+        m = self._means[cand]
+        lo_t = torch.tensor([float(x) for x in lo_m], dtype=m.dtype, device=m.device)
+        hi_t = torch.tensor([float(x) for x in hi_m], dtype=m.dtype, device=m.device)
+        inside = ((m >= lo_t) & (m <= hi_t)).all(1)
+        return torch.sort(cand[inside]).values
+
+    def query_box(self, lo_m: Sequence[float], hi_m: Sequence[float]) -> GaussianSet:
+        """Stored primitives whose mean lies in ``lo_m <= mean <= hi_m`` (detached copies)."""
+        return self._gather(self.slots_in_box(lo_m, hi_m))
+
+    def take(self, slots: Tensor, record: bool = False) -> tuple[GaussianSet, Tensor]:
+        """Remove the live ``slots: [K] int64`` (from :meth:`slots_in_box`) and return their
+        primitives and ``[K, 3] int64`` voxel keys, bit-exact, for paging to disk.
+
+        ``record=False`` (paging): the journal does not see it, as the map's content is unchanged;
+        ``True`` (forgetting): it is journaled as a removal. Handles become invalid.
+        """
+        slots = torch.as_tensor(slots, dtype=torch.int64, device=self.device)
+        if slots.numel() and (bool((slots >= self._high).any()) or not bool(self._alive[slots].all()) or torch.unique(slots).numel() != slots.numel()):
+            raise ValueError("slots: expected unique live slots (from slots_in_box)")
+        gs = self._gather(slots)
+        keys = unpack_keys(self._keys[slots])
+        self._remove(slots, record=record)
+        self._epoch = (self._epoch + 1) % _EPOCH_MOD
+        return gs, keys
+
+    def restore(self, gs: GaussianSet, record: bool = False) -> None:
+        """Put back primitives returned by :meth:`take` (bit-exact when none of their voxels was
+        filled meanwhile; otherwise those are merged with CAVF like :meth:`insert`, journaled)."""
+        gs, packed = self._check_set(gs, "restored")
+        if len(gs) == 0:
+            return
+        collide = self._lookup(packed) >= 0
+        if self.fuse and (bool(collide.any()) or torch.unique(packed).numel() != packed.numel()):
+            ok = ~collide
+            self._write(gs[ok], packed[ok], record=record)
+            self._epoch = (self._epoch + 1) % _EPOCH_MOD
+            self.insert(gs[~ok])
+            return
+        self._write(gs, packed, record=record)
+        self._epoch = (self._epoch + 1) % _EPOCH_MOD
+
+    def means_and_slots(self) -> tuple[Tensor, Tensor]:
+        """``([M, 3] means, [M] int64 slots)`` of every live primitive (views for planning)."""
+        live = self._live_slots()
+        return self._means[live], live
 
     def all(self) -> GaussianSet:
         """Every stored primitive (detached copies, in slot order, the order of :meth:`keys`)."""
@@ -439,6 +602,8 @@ class GaussianMemory:
         """Forget every primitive (capacity back to ``initial_capacity``); handles become invalid."""
         self._alloc_storage(self._initial_capacity)
         self._epoch = (self._epoch + 1) % _EPOCH_MOD
+        if self._journal is not None:
+            self._journal.append(MemoryChanges.empty(self.device, self.dtype, reset=True))
 
     # -- files -------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
