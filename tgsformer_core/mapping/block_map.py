@@ -197,6 +197,10 @@ class BlockMap:
         self._dirty.update(keys.tolist())
         return len(self._dirty) - before
 
+    def mark_keys(self, keys: Iterable[int]) -> None:
+        """Mark blocks dirty by packed key (keys from :meth:`blocks_reached`)."""
+        self._dirty.update(keys)
+
     def take_changed(self) -> list[int]:
         """Packed keys of the blocks whose content changed (or that were emptied) since the
         previous call, sorted; the caller publishes them."""

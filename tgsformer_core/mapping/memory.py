@@ -576,10 +576,26 @@ class GaussianMemory:
         self._write(gs, packed, record=record)
         self._epoch = (self._epoch + 1) % _EPOCH_MOD
 
-    def means_and_slots(self) -> tuple[Tensor, Tensor]:
-        """``([M, 3] means, [M] int64 slots)`` of every live primitive (views for planning)."""
-        live = self._live_slots()
-        return self._means[live], live
+    @property
+    def cell_voxels(self) -> int:
+        """Voxels per edge of a spatial-hash cell (``cell_size_m / voxel_size_m``)."""
+        return self._cell_voxels
+
+    def cell_counts(self) -> tuple[Tensor, Tensor]:
+        """``(cells [C, 3] int64, counts [C] int64)``: the occupied hash cells (cell ``c`` holds the
+        primitives with ``floor(floor(mean / voxel_size_m) / cell_voxels) == c``) and how many
+        primitives each holds; cost proportional to the cells, not the primitives."""
+        if not self._cell_slots:
+            return torch.zeros(0, 3, dtype=torch.int64), torch.zeros(0, dtype=torch.int64)
+        keys = torch.tensor(list(self._cell_slots), dtype=torch.int64)
+        counts = torch.tensor([len(v) for v in self._cell_slots.values()], dtype=torch.int64)
+        return unpack_keys(keys), counts
+
+    def slots_in_cells(self, cells: Tensor) -> Tensor:
+        """``[K] int64`` sorted live slots of the primitives in ``cells: [C, 3] int64`` (cell indices)."""
+        if cells.numel() == 0:
+            return torch.zeros(0, dtype=torch.int64, device=self.device)
+        return torch.sort(self._slots_in_cells(pack_keys(cells.to(torch.int64).cpu()).tolist())).values
 
     def all(self) -> GaussianSet:
         """Every stored primitive (detached copies, in slot order, the order of :meth:`keys`)."""

@@ -107,20 +107,37 @@ def occupied_from_probs(probs: Tensor, grid: VoxelGrid, min_confidence: float = 
 class MappingPipeline:
     """Model + persistent Gaussian memory; frame in, local occupancy out.
 
+    The global map (:meth:`global_map`) is a :class:`~tgsformer_core.mapping.block_map.BlockMap`
+    kept up to date from the memory's change journal: each frame only marks the blocks its
+    changed primitives reach; :meth:`map_prepare` / :meth:`map_apply` re-splat them (the node runs
+    them on its publisher thread, holding the model lock only for ``map_prepare``).
+
     Args:
         model: a ``TGSFormer`` in eval mode.
         device: where the model runs.
         min_confidence: occupied voxels with a lower class probability are not reported.
+        spill: bounded-RAM policy of the memory (None: unbounded); see
+            :mod:`tgsformer_core.mapping.spill`.
+        map_block_voxels: voxels per block edge of the global map.
     """
 
-    def __init__(self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False) -> None:
+    def __init__(self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False, spill=None, map_block_voxels: int = 16) -> None:
+        from tgsformer_core.mapping.block_map import BlockMap
+        from tgsformer_core.mapping.spill import SpillStore
+
         self.model = model.eval()
         self.device = torch.device(device)
         self.cfg = model.cfg
         self.memory = model.new_memory()
+        self.memory.track_changes()
         self.min_confidence = float(min_confidence)
         self.keep_gaussians = keep_gaussians
         self.frames_processed = 0
+        self.block_map = BlockMap(LOCAL_VOXEL_M, map_block_voxels)
+        self._pending_dirty: set[int] = set()
+        self._pending_reset = False
+        self._pending_max_scale_m = 0.0
+        self.spill = SpillStore(spill, self.memory) if spill is not None and spill.bounded else None
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path | None = None, device: str = "cpu", preset: str = "tiny", **kw) -> "MappingPipeline":
@@ -141,6 +158,9 @@ class MappingPipeline:
 
     def reset(self) -> None:
         self.memory.reset()
+        if self.spill is not None:
+            self.spill.clear()
+        self._absorb_changes()
         self.frames_processed = 0
 
     def make_frame(self, rgb: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, depth_m: np.ndarray | None = None, stamp_ns: int = 0) -> Frame:
@@ -182,7 +202,12 @@ class MappingPipeline:
         t0 = time.perf_counter()
         T = frame.T_world_cam[0].cpu().numpy()
         grid = grid or local_grid_for_pose(T)
+        if self.spill is not None:
+            self.spill.before_frame(T[:3, 3])
         out = self.model.step(frame, self.memory, grid)
+        if self.spill is not None:
+            self.spill.after_frame(T[:3, 3])
+        self._absorb_changes()
         centers, labels, conf = occupied_from_probs(out.probs, grid, self.min_confidence)
         timings = dict(getattr(out, "timings_ms", {}) or {})
         timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -203,29 +228,66 @@ class MappingPipeline:
             gaussians=out.fused.detach().to("cpu") if self.keep_gaussians else None,
         )
 
+    # -- the global map (block-sparse) -------------------------------------------------------
+    def _absorb_changes(self) -> None:
+        """Turn the memory's journal into dirty block keys (bounded by the map's blocks)."""
+        ch = self.memory.drain_changes()
+        if ch.reset:
+            self._pending_reset = True
+            self._pending_dirty.clear()
+        if len(ch):
+            self._pending_dirty.update(self.block_map.blocks_reached(ch.means, ch.max_scale_m).tolist())
+            self._pending_max_scale_m = max(self._pending_max_scale_m, float(ch.max_scale_m.max()))
+
+    def gaussians_in_box(self, lo_m, hi_m, cache: dict | None = None):
+        """Every primitive (in RAM or spilled) whose mean lies in the closed world box."""
+        gs = self.memory.query_box(lo_m, hi_m)
+        if self.spill is not None and self.spill.shards:
+            from tgsformer_core.geometry.gaussians import GaussianSet
+
+            more = self.spill.gaussians_in_box(lo_m, hi_m, cache)
+            if more is not None:
+                gs = GaussianSet.cat([gs, more.to(gs.device, gs.dtype)])
+        return gs
+
+    @property
+    def map_dirty(self) -> bool:
+        """True when the global map has blocks to re-splat."""
+        return bool(self._pending_dirty) or self._pending_reset or self.block_map.n_dirty > 0
+
+    def map_prepare(self):
+        """Phase 1 of a map update (hold the model lock): hand the pending dirty blocks to the
+        block map and gather the primitives they need (a consistent snapshot, copied)."""
+        self._absorb_changes()
+        bm = self.block_map
+        if self._pending_reset:
+            bm.clear()
+            self._pending_reset = False
+        bm.max_scale_m = max(bm.max_scale_m, self._pending_max_scale_m)
+        if self.spill is not None:
+            bm.max_scale_m = max(bm.max_scale_m, self.spill.max_scale_m)
+        bm.mark_keys(self._pending_dirty)
+        self._pending_dirty = set()
+        cache: dict = {}
+        return bm.prepare(lambda lo, hi: self.gaussians_in_box(lo, hi, cache))
+
+    def map_apply(self, job) -> int:
+        """Phase 2 (no lock needed; one caller at a time): splat the job's blocks."""
+        return self.block_map.apply(job)
+
     @torch.no_grad()
-    def global_map(self, voxel_size_m: float = LOCAL_VOXEL_M, margin_m: float = 0.24, max_voxels: int = 30_000_000) -> tuple[np.ndarray, np.ndarray, np.ndarray, VoxelGrid | None]:
-        """Occupied voxels of the whole memory splatted on a world-aligned grid around it.
+    def global_map(self, voxel_size_m: float = LOCAL_VOXEL_M) -> tuple[np.ndarray, np.ndarray, np.ndarray, None]:
+        """Occupied voxels of the whole memory on the world-aligned ``voxel_size_m`` lattice.
 
-        Returns ``(centers [M,3], labels [M], confidences [M], grid)``; empty arrays and ``None``
-        when the memory is empty.
+        Returns ``(centers [M,3], labels [M], confidences [M], None)``: the block-sparse map
+        brought up to date (only changed blocks are re-splatted); there is no dense grid any
+        more, so the fourth element (formerly that grid) is always ``None``.
         """
-        from tgsformer_core.geometry.splat import splat_to_grid
-
-        gs = self.memory.all()
-        if len(gs) == 0:
-            z = np.zeros((0, 3), np.float32)
-            return z, np.zeros(0, np.uint16), np.zeros(0, np.float32), None
-        lo = (gs.means.min(0).values - margin_m).cpu().numpy()
-        hi = (gs.means.max(0).values + margin_m).cpu().numpy()
-        lo = np.floor(lo / voxel_size_m) * voxel_size_m
-        dims = np.maximum(1, np.ceil((hi - lo) / voxel_size_m).astype(int))
-        if int(np.prod(dims)) > max_voxels:
-            raise ValueError(f"global map: {int(np.prod(dims))} voxels exceed max_voxels={max_voxels}; raise it or use a larger voxel")
-        grid = VoxelGrid(lo.tolist(), voxel_size_m, tuple(int(d) for d in dims))
-        probs = splat_to_grid(gs, grid)
-        c, lab, conf = occupied_from_probs(probs, grid, self.min_confidence)
-        return c, lab, conf, grid
+        if abs(voxel_size_m - self.block_map.voxel_size_m) > 1e-12:
+            raise ValueError(f"voxel_size_m: the global map is kept at {self.block_map.voxel_size_m} m, got {voxel_size_m}")
+        self.map_apply(self.map_prepare())
+        c, lab, conf = self.block_map.occupied(self.min_confidence)
+        return c, lab, conf, None
 
     def map_voxels(self, mode: str = "splat") -> MapVoxels:
         """The global map as occupied voxels: ``splat`` = the memory splatted on the local
@@ -236,7 +298,7 @@ class MappingPipeline:
             return MapVoxels(c, lab, conf, LOCAL_VOXEL_M)
         if mode != "primitives":
             raise ValueError(f"mode: expected one of {MAP_MODES}, got {mode!r}")
-        gs = self.memory.all()
+        gs = self.all_gaussians()
         if len(gs) == 0:
             return self.empty_map(self.memory.voxel_size_m)
         conf, lab = gs.sem_logits.softmax(-1).max(-1)
@@ -253,24 +315,62 @@ class MappingPipeline:
         :class:`GaussianSet` (e.g. :attr:`FrameResult.gaussians`), numpy."""
         return gs.means.cpu().numpy(), gs.scales.cpu().numpy(), gs.rotations.cpu().numpy(), (gs.sem_logits.argmax(-1) + 1).cpu().numpy()
 
+    def all_gaussians(self):
+        """Every primitive of the map: the memory's and the spilled ones (read from disk)."""
+        gs = self.memory.all()
+        if self.spill is not None and self.spill.shards:
+            from tgsformer_core.geometry.gaussians import GaussianSet
+
+            gs = GaussianSet.cat([gs, self.spill.all_spilled().to(gs.device, gs.dtype)])
+        return gs
+
     @property
     def num_primitives(self) -> int:
-        return len(self.memory)
+        """Primitives of the map, in RAM and spilled."""
+        return len(self.memory) + (self.spill.n_spilled if self.spill is not None else 0)
 
     @property
     def memory_bytes(self) -> int:
         return int(self.memory.nbytes())
 
     def save_map(self, path: str | Path) -> None:
+        """Write the memory to ``path`` and the spilled shards to ``<path>.spill/`` (removed when
+        nothing is spilled), so a load restores every primitive."""
+        if self.spill is not None:
+            self.spill.save_to(path)
+        else:
+            from tgsformer_core.mapping.spill import SpillStore
+
+            stale = SpillStore.spill_dir_of(path)
+            if stale.exists():
+                import shutil
+
+                shutil.rmtree(stale)
         self.memory.save(path)
 
     def load_map(self, path: str | Path) -> None:
         from tgsformer_core.mapping.memory import GaussianMemory
 
+        from tgsformer_core.mapping.spill import SpillStore
+
         loaded = GaussianMemory.load(path, device=self.device)
         if loaded.feature_dim != self.memory.feature_dim:
             raise ValueError(f"map {path}: feature_dim {loaded.feature_dim}, model expects {self.memory.feature_dim}")
+        if self.spill is None and (SpillStore.spill_dir_of(path) / "manifest.json").exists():
+            from tgsformer_core.mapping.spill import SpillConfig
+
+            self.spill = SpillStore(SpillConfig(max_primitives=1 << 62), loaded)  # hold the saved shards; no new cap
+        loaded.track_changes()  # journals a reset + every loaded primitive as written
         self.memory = loaded
+        self._absorb_changes()
+        if self.spill is not None:
+            self.spill.clear()
+            self.spill.attach(loaded)
+            self.spill.load_from(path)
+            ch = self.spill.spilled_changes()
+            if len(ch):
+                self._pending_dirty.update(self.block_map.blocks_reached(ch.means, ch.max_scale_m).tolist())
+                self._pending_max_scale_m = max(self._pending_max_scale_m, float(ch.max_scale_m.max()))
 
 
 def finite_pose(T: np.ndarray) -> bool:
