@@ -42,10 +42,24 @@ mapper:
     min_confidence: 0.0
     # global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)
     output_mode: splat
-    # period of ~/map and ~/map_markers (latched); 0 disables  (range [0, 3600])
+    # period of ~/map, ~/map_updates and ~/map_markers (latched, built on their own thread); 0 disables (a load / reset still publishes)  (range [0, 3600])
     map_publish_period_s: 2.0
-    # publish ~/map_markers (MarkerArray of per-class CUBE_LISTs)
+    # publish ~/map_markers (one CUBE_LIST per (block, class), stable ids, changed ones only)
     publish_markers: true
+    # cube budget of ~/map_markers: past it every k-th voxel of each block is drawn (logged, diagnostics map_marker_decimation); 0 = no cap
+    max_marker_voxels: 500000
+    # resend every marker this often so late-joining viewers converge (0 = only after load / reset / decimation change)
+    map_markers_full_period_s: 30.0
+    # most Gaussians kept in RAM; past it far regions are spilled to disk (or forgotten, spill_mode); 0 = no bound  (read-only: restart to change)
+    max_primitives: 0
+    # most MiB of Gaussians kept in RAM (like max_primitives); 0 = no bound  (read-only: restart to change)
+    max_memory_mb: 0.0
+    # past max_primitives / max_memory_mb: spill (far regions to safetensors shards, paged back on return) or forget them  (read-only: restart to change)
+    spill_mode: spill
+    # folder of the spilled shards; empty = a temporary folder (a save writes them next to map_path)  (read-only: restart to change)
+    spill_dir: ""
+    # > 0: forget the map farther than this from the camera (nvblox's map_clearing_radius_m)  (read-only: restart to change)
+    map_clearing_radius_m: 0.0
     # publish ~/gaussians (MarkerArray of ellipsoids of the current frame); may be switched at run time
     publish_gaussians: false
     # topic of the DiagnosticArray  (read-only: restart to change)

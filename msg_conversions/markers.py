@@ -162,3 +162,53 @@ def marker_array_from_gaussians(
     out = MarkerArray()
     out.markers = markers
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# block-sparse map: one CUBE_LIST per (block, class), stable ids, one colour per class
+# --------------------------------------------------------------------------------------------
+def cube_list_marker(
+    points_xyz: np.ndarray,  # [N, 3] voxel centres, metres in frame_id
+    label: int,  # class of every point, index into palette
+    marker_id: int,  # stable id (int32) of this (block, class)
+    voxel_size_m: float,
+    stamp: StampLike,
+    frame_id: str,
+    ns: str = "map",
+    palette: np.ndarray = PALETTE,  # [C, 3] uint8 RGB per label
+) -> Marker:
+    """One ``CUBE_LIST`` (``ADD``, which RViz treats as "create or replace" for ``(ns, id)``)
+    whose cubes share ``color``: ``colors`` stays empty, so the message carries one colour per
+    marker instead of one per point (RViz then draws every point in ``color``)."""
+    pts = validate_points(points_xyz)
+    pal = validate_palette(palette)
+    if not 0 <= int(label) < pal.shape[0]:
+        raise ConversionError("label", f"0..{pal.shape[0] - 1} (palette size)", label)
+    if not -(2**31) <= int(marker_id) < 2**31:
+        raise ConversionError("marker_id", "an int32", marker_id)
+    voxel = float(voxel_size_m)
+    if not np.isfinite(voxel) or voxel <= CUBE_GAP_M:
+        raise ConversionError("voxel_size_m", f"> {CUBE_GAP_M} (cube gap)", voxel_size_m)
+    edge = voxel - CUBE_GAP_M
+    m = Marker(
+        header=header(stamp, frame_id),
+        ns=ns,
+        id=int(marker_id),
+        type=Marker.CUBE_LIST,
+        action=Marker.ADD,
+        pose=Pose(orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+        scale=Vector3(x=edge, y=edge, z=edge),
+        color=_color(pal[int(label)]),
+    )
+    m.points = [Point(x=x, y=y, z=z) for x, y, z in pts.tolist()]
+    return m
+
+
+def delete_marker(marker_id: int, stamp: StampLike, frame_id: str, ns: str = "map") -> Marker:
+    """``DELETE`` of one marker ``(ns, marker_id)``."""
+    return Marker(header=header(stamp, frame_id), ns=ns, id=int(marker_id), action=Marker.DELETE)
+
+
+def delete_all_marker(stamp: StampLike, frame_id: str, ns: str = "map") -> Marker:
+    """``DELETEALL`` of every marker in ``ns`` (a map reset)."""
+    return _delete_all(stamp, frame_id, ns)

@@ -47,13 +47,14 @@ from visualization_msgs.msg import MarkerArray
 from msg_conversions.camera_info import intrinsics_from_msg
 from msg_conversions.errors import ConversionError
 from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, rgb_from_msg
-from msg_conversions.markers import marker_array_from_gaussians, marker_array_from_occupancy
+from msg_conversions.markers import marker_array_from_gaussians
 from msg_conversions.pointcloud import msg_from_occupancy
 from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
 from msg_conversions.stamps import stamp_from_ns, stamp_ns_from_msg
 from tgsformer_core.runtime.frame_sync import FrameSync, Kind, Reason, SyncedFrame
 
 from .diagnostics import Health, ProblemLog, diagnostic_array
+from .map_publisher import MapPublisher
 from .map_store import MapStore
 from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field
 from .worker import Worker
@@ -172,6 +173,8 @@ class MapperNode(Node):
                 pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
             except (FileNotFoundError, ValueError, RuntimeError) as e:
                 raise StartupError(f"cannot load the model (checkpoint={self.cfg.checkpoint!r}, preset={self.cfg.preset!r}): {type(e).__name__}: {e}") from e
+        if self.cfg.spill_config().bounded:
+            pipeline.configure_spill(self.cfg.spill_config())
         self.pipeline = pipeline
         self._model_lock = threading.Lock()
         self.health = Health(self.cfg.diagnostics_window_s, self.cfg.input_timeout_s)
@@ -244,6 +247,11 @@ class MapperNode(Node):
         self.pub_occupancy = self.create_publisher(PointCloud2, "~/occupancy", RELIABLE_10)
         self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)
         self.pub_map_markers = self.create_publisher(MarkerArray, "~/map_markers", LATCHED)
+        self.pub_map_updates = self.create_publisher(PointCloud2, "~/map_updates", LATCHED)
+        self.map_publisher = MapPublisher(
+            self.pipeline, self._model_lock, self._publish, {"map": self.pub_map, "map_updates": self.pub_map_updates, "map_markers": self.pub_map_markers},
+            lambda: self.cfg, lambda: self.get_clock().now().to_msg(), self.health.count, self.problems, self.viz,
+        )  # fmt: skip
         self.pub_gaussians = None
         self._set_publish_gaussians(self.cfg.publish_gaussians)
         self.pub_diag = self.create_publisher(DiagnosticArray, self.cfg.diagnostics_topic, RELIABLE_10)
@@ -273,7 +281,7 @@ class MapperNode(Node):
             self.sync.forget_mapped()
         self.health.count("resets")
         self.health.reset_window()
-        self._publish_map(empty=True)
+        self._publish_map()
         response.success, response.message = True, "map cleared"
         self.get_logger().info("map reset by service call")
         return response
@@ -289,6 +297,8 @@ class MapperNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.cfg.diagnostics_period_s, self._publish_diagnostics, clock=steady)
         self.create_timer(WATCHDOG_PERIOD_S, self._watchdog, clock=steady)
+        self.map_publisher.start()  # its own thread and period; publishes a loaded map at once
+        self.map_publisher.request()
 
     def _watchdog(self) -> None:
         if self._worker is None or self._worker.stopping:
@@ -310,7 +320,13 @@ class MapperNode(Node):
             "queue": self.sync.queue_len,
             "max_queue_seen": self.sync.max_queue_seen,
             "frame_policy": self.cfg.frame_policy,
+            **self._map_values(),
         }
+
+    def _map_values(self) -> dict[str, Any]:
+        spill = self.pipeline.spill
+        extra = {"memory_spilled_primitives": spill.n_spilled, **{f"spill_{k}": v for k, v in spill.stats.items()}} if spill is not None else {}
+        return {**self.map_publisher.snapshot_stats(), **extra} if getattr(self, "map_publisher", None) is not None else extra
 
     def _publish_diagnostics(self) -> None:
         report = self.health.report(self._extra_values())
@@ -376,28 +392,13 @@ class MapperNode(Node):
         self.health.processed(latency_ms, worker_ms)
         if self.viz is not None:
             self._log_rerun(result, rgb, depth, fr.K, fr.T_world_cam, latency_ms, worker_ms)
-        if self.cfg.map_publish_period_s > 0 and done - self._last_map_wall >= self.cfg.map_publish_period_s:
-            self._publish_map(stamp=stamp)
+        if fr.reset_map:
+            self._publish_map()
 
-    def _publish_map(self, stamp=None, empty: bool = False) -> None:
-        """``~/map`` (+ markers); a failure is counted as ``publish_errors``, never raised."""
-        try:
-            stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-            if empty:
-                m = self.pipeline.empty_map()
-            else:
-                with self._model_lock:
-                    m = self.pipeline.map_voxels(self.cfg.output_mode)
-            self._publish(self.pub_map, msg_from_occupancy(m.centers, m.labels, m.confidences, stamp, self.cfg.map_frame))
-            if self.cfg.publish_markers:
-                self._publish(self.pub_map_markers, marker_array_from_occupancy(m.centers, m.labels, m.voxel_size_m, stamp, self.cfg.map_frame, ns="map"))
-            if self.viz is not None and len(m):
-                self.viz.log_global_map(m.centers, m.labels)
-        except Exception as e:  # noqa: BLE001 -- the map stays unpublished; mapping goes on
-            self.health.count("publish_errors")
-            self.problems.error("publish_errors", f"~/map not published: {type(e).__name__}: {e}")
-        finally:
-            self._last_map_wall = time.monotonic()
+    def _publish_map(self) -> None:
+        """Ask the map publisher thread (:mod:`tgsformer_ros.map_publisher`) to publish the
+        latched map outputs now; the worker never builds them."""
+        self.map_publisher.request()
 
     def _make_visualizer(self, spec: str):
         from tgsformer_core.viz import RerunVisualizer
@@ -425,6 +426,8 @@ class MapperNode(Node):
             return
         if self._worker is not None and not self._worker.stop(timeout_s=30):
             self.get_logger().error("the worker did not finish its frame within 30 s")
+        if getattr(self, "map_publisher", None) is not None:
+            self.map_publisher.stop()
         self._shut_down = True
         cfg = getattr(self, "cfg", None)
         if cfg is not None and cfg.save_map_on_shutdown and cfg.map_path and hasattr(self, "store"):

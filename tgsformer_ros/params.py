@@ -60,8 +60,15 @@ class MapperConfig:
     time_jump_back_s: float = _p(1.0, "an image stamp this much older than the last processed one resets the map (a looped bag)", None, False, (0.001, DAY_S))
     min_confidence: float = _p(0.0, "occupied voxels whose class probability is below this are not published", None, False, (0.0, 1.0))
     output_mode: str = _p("splat", "global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)", _choice(OUTPUT_MODES))
-    map_publish_period_s: float = _p(2.0, "period of ~/map and ~/map_markers (latched); 0 disables", None, False, (0.0, 3_600.0))
-    publish_markers: bool = _p(True, "publish ~/map_markers (MarkerArray of per-class CUBE_LISTs)")
+    map_publish_period_s: float = _p(2.0, "period of ~/map, ~/map_updates and ~/map_markers (latched, built on their own thread); 0 disables (a load / reset still publishes)", None, False, (0.0, 3_600.0))
+    publish_markers: bool = _p(True, "publish ~/map_markers (one CUBE_LIST per (block, class), stable ids, changed ones only)")
+    max_marker_voxels: int = _p(500_000, "cube budget of ~/map_markers: past it every k-th voxel of each block is drawn (logged, diagnostics map_marker_decimation); 0 = no cap", None, False, (0, 100_000_000))
+    map_markers_full_period_s: float = _p(30.0, "resend every marker this often so late-joining viewers converge (0 = only after load / reset / decimation change)", None, False, (0.0, DAY_S))
+    max_primitives: int = _p(0, "most Gaussians kept in RAM; past it far regions are spilled to disk (or forgotten, spill_mode); 0 = no bound", None, True, (0, 1_000_000_000))
+    max_memory_mb: float = _p(0.0, "most MiB of Gaussians kept in RAM (like max_primitives); 0 = no bound", None, True, (0.0, 1_000_000.0))
+    spill_mode: str = _p("spill", "past max_primitives / max_memory_mb: spill (far regions to safetensors shards, paged back on return) or forget them", _choice(("spill", "forget")), True)
+    spill_dir: str = _p("", "folder of the spilled shards; empty = a temporary folder (a save writes them next to map_path)", None, True)
+    map_clearing_radius_m: float = _p(0.0, "> 0: forget the map farther than this from the camera (nvblox's map_clearing_radius_m)", None, True, (0.0, 100_000.0))
     publish_gaussians: bool = _p(False, "publish ~/gaussians (MarkerArray of ellipsoids of the current frame); may be switched at run time")
     diagnostics_topic: str = _p("/diagnostics", "topic of the DiagnosticArray", None, True)
     diagnostics_period_s: float = _p(1.0, "period of the diagnostics", None, True, (0.01, 3_600.0))
@@ -82,6 +89,12 @@ class MapperConfig:
             err = check_value(f.name, getattr(self, f.name))
             if err:
                 raise ValueError(f"parameter {f.name}: {err}")
+
+    def spill_config(self):
+        """The memory's bounded-RAM policy (:class:`~tgsformer_core.mapping.spill.SpillConfig`)."""
+        from tgsformer_core.mapping.spill import SpillConfig
+
+        return SpillConfig(max_primitives=self.max_primitives, max_memory_mb=self.max_memory_mb, mode=self.spill_mode, spill_dir=self.spill_dir, clearing_radius_m=self.map_clearing_radius_m)
 
     def sync_config(self, needs_depth: bool) -> FrameSyncConfig:
         """The :class:`FrameSyncConfig` these parameters describe."""

@@ -123,7 +123,6 @@ class MappingPipeline:
 
     def __init__(self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False, spill=None, map_block_voxels: int = 16) -> None:
         from tgsformer_core.mapping.block_map import BlockMap
-        from tgsformer_core.mapping.spill import SpillStore
 
         self.model = model.eval()
         self.device = torch.device(device)
@@ -137,7 +136,24 @@ class MappingPipeline:
         self._pending_dirty: set[int] = set()
         self._pending_reset = False
         self._pending_max_scale_m = 0.0
-        self.spill = SpillStore(spill, self.memory) if spill is not None and spill.bounded else None
+        self.spill = None
+        self.configure_spill(spill)
+
+    def configure_spill(self, spill) -> None:
+        """Set the bounded-RAM policy (``SpillConfig`` or None: unbounded); keeps what is spilled."""
+        from tgsformer_core.mapping.spill import SpillStore
+
+        if spill is None or not spill.bounded:
+            if self.spill is not None:
+                self.spill.page_in_all()
+                self.spill.close()
+            self.spill = None
+            return
+        old = self.spill
+        self.spill = SpillStore(spill, self.memory)
+        if old is not None:
+            old.page_in_all()
+            old.close()
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path | None = None, device: str = "cpu", preset: str = "tiny", **kw) -> "MappingPipeline":
