@@ -17,6 +17,15 @@ from tgsformer_core.mapping.memory import GaussianMemory
 V = 0.08
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Many small splats: on the shared 2-core machine one thread is several times faster."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def _random_set(rng: np.random.Generator, n: int, lo, hi, scale=(0.02, 0.16)) -> GaussianSet:
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     q = rng.normal(size=(n, 4))

@@ -11,6 +11,15 @@ from tgsformer_core.mapping.memory import GaussianMemory
 from tgsformer_core.mapping.spill import SpillConfig, SpillError, SpillStore
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Many small splats: on the shared 2-core machine one thread is several times faster."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def _set(rng, n, lo, hi, D=0) -> GaussianSet:
     q = rng.normal(size=(n, 4))
     return GaussianSet(
