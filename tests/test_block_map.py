@@ -14,28 +14,13 @@ from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.mapping.block_map import BlockMap
 from tgsformer_core.mapping.memory import GaussianMemory
 
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
+
 V = 0.08
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Many small splats: on the shared 2-core machine one thread is several times faster."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _random_set(rng: np.random.Generator, n: int, lo, hi, scale=(0.02, 0.16)) -> GaussianSet:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    q = rng.normal(size=(n, 4))
-    return GaussianSet(
-        means=torch.tensor(rng.uniform(lo, hi, size=(n, 3)), dtype=torch.float32),
-        scales=torch.tensor(rng.uniform(*scale, size=(n, 3)), dtype=torch.float32),
-        rotations=torch.tensor(q / np.linalg.norm(q, axis=1, keepdims=True), dtype=torch.float32),
-        opacities=torch.tensor(rng.uniform(0.2, 1.0, size=n), dtype=torch.float32),
-        sem_logits=torch.tensor(rng.normal(scale=3.0, size=(n, 11)), dtype=torch.float32),
-    )
+    return random_gaussians(rng, n, lo, hi, scale)
 
 
 def _dense(gs: GaussianSet, margin_m: float = 0.6):

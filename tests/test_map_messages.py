@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-import torch
 from visualization_msgs.msg import Marker
 
 from msg_conversions.pointcloud import occupancy_from_msg
@@ -14,27 +12,13 @@ from tgsformer_core.mapping.block_map import BlockMap
 from tgsformer_core.mapping.memory import GaussianMemory
 from tgsformer_ros.map_publisher import MapMessages
 
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
+
 V = 0.08
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Many small splats: on the shared 2-core machine one thread is several times faster."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _set(rng, n, lo, hi) -> GaussianSet:
-    q = rng.normal(size=(n, 4))
-    return GaussianSet(
-        means=torch.tensor(rng.uniform(lo, hi, size=(n, 3)), dtype=torch.float32),
-        scales=torch.tensor(rng.uniform(0.03, 0.12, size=(n, 3)), dtype=torch.float32),
-        rotations=torch.tensor(q / np.linalg.norm(q, axis=1, keepdims=True), dtype=torch.float32),
-        opacities=torch.tensor(rng.uniform(0.5, 1.0, size=n), dtype=torch.float32),
-        sem_logits=torch.tensor(rng.normal(scale=3.0, size=(n, 11)), dtype=torch.float32),
-    )
+    return random_gaussians(rng, n, lo, hi, scale=(0.03, 0.12), opacity=(0.5, 1.0))
 
 
 def _voxels(d: dict) -> dict:

@@ -14,11 +14,11 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from _ros_helpers import call, spinning_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -98,32 +98,10 @@ class Listener:
         return float(self.diag.get(key, default))
 
 
-def wait_for(pred, timeout, proc=None, what=""):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"mapper exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    return False
-
-
 @pytest.fixture(scope="module")
 def ros(domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("scale_tester", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    threading.Thread(target=ex.spin, daemon=True).start()
-    yield node
-    ex.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=ctx)
+    with spinning_node("scale_tester") as (node, _):
+        yield node
 
 
 def _xyz(msg):
@@ -132,20 +110,11 @@ def _xyz(msg):
     return occupancy_from_msg(msg)
 
 
-def call(node, name, timeout=30.0):
-    from std_srvs.srv import Trigger
-
-    cli = node.create_client(Trigger, name)
-    assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
-    fut = cli.call_async(Trigger.Request())
-    assert wait_for(fut.done, timeout, what=name)
-    return fut.result()
-
-
 def test_two_rooms_80m_apart_then_load_publishes_at_once(tmp_path, domain, frames, ros):
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image
+    from std_srvs.srv import Trigger
 
     from msg_conversions.camera_info import msg_from_intrinsics
     from msg_conversions.images import msg_from_depth_mm, msg_from_rgb
@@ -195,12 +164,12 @@ def test_two_rooms_80m_apart_then_load_publishes_at_once(tmp_path, domain, frame
         if len(full["label"]) > 2000:
             assert wait_for(lambda: heard.get("map_marker_decimation", 1) > 1, 10), heard.diag
             assert "max_marker_voxels" in (tmp_path / "scale_mapper.log").read_text()
-        res = call(node, f"{NS}/save_map")
+        res = call(node, Trigger, f"{NS}/save_map", 30.0)
         assert res.success, res.message
         assert (tmp_path / "map.safetensors").is_file() and (tmp_path / "map.safetensors.spill" / "manifest.json").is_file()
         # ~/reset: the empty map is published at once
         n_maps = len(heard.maps)
-        assert call(node, f"{NS}/reset").success
+        assert call(node, Trigger, f"{NS}/reset", 30.0).success
         assert wait_for(lambda: len(heard.maps) > n_maps and len(_xyz(heard.maps[-1])["label"]) == 0, 10, proc, "the empty map after reset")
     finally:
         stop_node(proc, log)

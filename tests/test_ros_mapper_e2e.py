@@ -9,12 +9,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _ros_helpers import call, spinning_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -74,20 +74,8 @@ def mapper(scene, domain):
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("e2e_tester", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    t = threading.Thread(target=ex.spin, daemon=True)
-    t.start()
-    yield node, ctx
-    ex.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=ctx)
+    with spinning_node("e2e_tester") as (node, ctx):
+        yield node, ctx
 
 
 class Diag:
@@ -104,25 +92,6 @@ class Diag:
 
     def get(self, key, default=0):
         return int(float(self.values.get(key, default)))
-
-
-def wait_for(pred, timeout, proc=None, what=""):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"mapper exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    return False
-
-
-def call(node, srv_type, name, timeout=20.0):
-    cli = node.create_client(srv_type, name)
-    assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
-    fut = cli.call_async(srv_type.Request())
-    assert wait_for(fut.done, timeout, what=name)
-    return fut.result()
 
 
 @pytest.fixture(scope="module")

@@ -10,26 +10,11 @@ from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.mapping.memory import GaussianMemory
 from tgsformer_core.mapping.spill import SpillConfig, SpillError, SpillStore
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Many small splats: on the shared 2-core machine one thread is several times faster."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 
 def _set(rng, n, lo, hi, D=0) -> GaussianSet:
-    q = rng.normal(size=(n, 4))
-    return GaussianSet(
-        means=torch.tensor(rng.uniform(lo, hi, size=(n, 3)), dtype=torch.float32),
-        scales=torch.tensor(rng.uniform(0.02, 0.16, size=(n, 3)), dtype=torch.float32),
-        rotations=torch.tensor(q / np.linalg.norm(q, axis=1, keepdims=True), dtype=torch.float32),
-        opacities=torch.tensor(rng.uniform(0.1, 1.0, size=n), dtype=torch.float32),
-        sem_logits=torch.tensor(rng.normal(size=(n, 11)), dtype=torch.float32),
-        features=torch.tensor(rng.normal(size=(n, D)), dtype=torch.float32) if D else None,
-    )
+    return random_gaussians(rng, n, lo, hi, opacity=(0.1, 1.0), logit_scale=1.0, feature_dim=D)
 
 
 def _by_key(mem_or_gs, voxel=0.12) -> dict:
