@@ -61,27 +61,14 @@ def marker_array_from_occupancy(
     voxel = float(voxel_size_m)
     if not np.isfinite(voxel) or voxel <= CUBE_GAP_M:
         raise ConversionError("voxel_size_m", f"> {CUBE_GAP_M} (cube gap)", voxel_size_m)
-    edge = voxel - CUBE_GAP_M
     out = MarkerArray()
     markers = [_delete_all(stamp, frame_id, ns)]
     order = np.argsort(lab, kind="stable")
     classes, starts = np.unique(lab[order], return_index=True)
     bounds = list(starts[1:]) + [len(order)]
     for cls, start, stop in zip(classes.tolist(), starts.tolist(), bounds):
-        members = pts[order[start:stop]].tolist()
-        color = _color(pal[cls])
-        m = Marker(
-            header=header(stamp, frame_id),
-            ns=ns,
-            id=int(cls),
-            type=Marker.CUBE_LIST,
-            action=Marker.ADD,
-            pose=Pose(orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-            scale=Vector3(x=edge, y=edge, z=edge),
-            color=color,
-        )
-        m.points = [Point(x=x, y=y, z=z) for x, y, z in members]
-        m.colors = [color] * len(members)  # one shared ColorRGBA per class; serialised per point
+        m = cube_list_marker(pts[order[start:stop]], cls, int(cls), voxel, stamp, frame_id, ns, pal)
+        m.colors = [m.color] * len(m.points)  # one shared ColorRGBA per class; serialised per point
         markers.append(m)
     out.markers = markers
     return out
