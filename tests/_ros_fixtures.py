@@ -39,3 +39,12 @@ def spun_node(name: str) -> Iterator[tuple[object, object]]:
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+def call(node, srv_type, name: str, timeout: float = 20.0):
+    """Call service ``name`` with an empty request; the response."""
+    cli = node.create_client(srv_type, name)
+    assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+    fut = cli.call_async(srv_type.Request())
+    assert wait_for(fut.done, timeout, what=name)
+    return fut.result()

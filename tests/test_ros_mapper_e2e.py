@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _ros_fixtures import spun_node, wait_for
+from _ros_fixtures import call, spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -92,14 +92,6 @@ class Diag:
 
     def get(self, key, default=0):
         return int(float(self.values.get(key, default)))
-
-
-def call(node, srv_type, name, timeout=20.0):
-    cli = node.create_client(srv_type, name)
-    assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
-    fut = cli.call_async(srv_type.Request())
-    assert wait_for(fut.done, timeout, what=name)
-    return fut.result()
 
 
 @pytest.fixture(scope="module")
