@@ -11,7 +11,18 @@ TF2    := tgsformer_ros/interfaces/tf2_msgs
 
 venv: $(STAMP)
 
+# exit 3 when the venv's ros-rclpy is not the lock's (e.g. a venv made from the Kilted lock):
+# installing the Jazzy lock over it would leave the other distribution's libraries behind
+define STALE_ROS
+import importlib.metadata as m, re, sys
+try: v = m.version("ros-rclpy")
+except m.PackageNotFoundError: sys.exit(0)
+sys.exit(0 if re.search(r"^ros-rclpy==" + re.escape(v) + r"\b", open("requirements.lock").read(), re.M) else 3)
+endef
+export STALE_ROS
+
 $(STAMP): requirements.lock setup.py tgsformer_ros/venv_torch.py tgsformer_ros/interfaces/build_tf2_msgs.py $(TF2)/CMakeLists.txt $(TF2)/package.xml $(wildcard $(TF2)/msg/*.msg)
+	@$(PY) -c "$$STALE_ROS" 2>/dev/null; if [ $$? -eq 3 ]; then echo "$(VENV) has another ROS distribution's rclpy than requirements.lock: recreating it"; rm -rf $(VENV); fi
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH)
