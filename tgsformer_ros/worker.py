@@ -62,7 +62,7 @@ class Worker:
                 did = self._step()
             except Exception as e:  # noqa: BLE001 -- the failure policy: count, log, go on
                 self._on_error(e)
-                did = True
+                did = False  # a step that fails at once every time must not spin the CPU
             if not did:
                 self._wake.wait(self.idle_wait_s)
                 self._wake.clear()
