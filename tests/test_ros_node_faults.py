@@ -15,12 +15,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _ros_fixtures import spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -47,7 +47,7 @@ def domain():
 
 def test_startup_with_a_bad_parameter_prints_the_real_reason(domain):
     for param, words in (("stale_after_s:=inf", ("stale_after_s", "finite")), ("queue_size:=0", ("queue_size", "[1, 1000]")), ("frame_policy:=oldest", ("frame_policy", "must be one of"))):
-        out = subprocess.run(mapper_cmd(param), capture_output=True, text=True, timeout=120, env=dict(os.environ, ROS_DOMAIN_ID=domain))
+        out = subprocess.run(mapper_cmd(param), check=False, capture_output=True, text=True, timeout=120, env=dict(os.environ, ROS_DOMAIN_ID=domain))
         text = out.stdout + out.stderr
         assert out.returncode == 2, (param, out.returncode, text)
         assert "mapper: cannot start: parameter" in text and all(w in text for w in words), (param, text)
@@ -75,31 +75,8 @@ def mapper(domain, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("faults_tester", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    t = threading.Thread(target=ex.spin, daemon=True)
-    t.start()
-    yield node
-    ex.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=ctx)
-
-
-def wait_for(pred, timeout, proc=None, what=""):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"mapper exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    return False
+    with spun_node("faults_tester") as (node, _):
+        yield node
 
 
 class Harness:
