@@ -93,7 +93,7 @@ def test_mapping_from_tf_only(scene, domain):
             player.wait_for_subscribers(timeout_s=30, topics=list(BAG_TO_NODE.values()) + ["/tf", "/tf_static"])
             time.sleep(0.5)
             report = player.play()
-            assert "/camera/pose" not in BAG_TO_NODE  # the pose topic is played under its own name: nobody listens
+            assert report.published.get("/tf", 0) >= FRAMES and report.published.get("/tf_static", 0) >= 1, report.published  # tgsformer play publishes TF
             deadline = time.monotonic() + 90
             while len(clouds) < FRAMES and time.monotonic() < deadline:
                 assert proc.poll() is None, log_path.read_text()

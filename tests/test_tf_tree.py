@@ -108,7 +108,7 @@ def test_random_chains_match_brute_force_composition():
     rng = np.random.default_rng(3)
     for n in (1, 2, 5):
         tree = TransformTree(interpolate=interpolate_pose)
-        Ts0, Ts1 = [], []
+        Ts0 = []
         for i in range(n):
             q = rng.normal(size=4)
             q /= np.linalg.norm(q)
