@@ -39,3 +39,17 @@ def spun_node(name: str) -> Iterator[tuple[object, object]]:
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+def stop_mapper(proc, timeout_s: float = 30.0) -> None:
+    """SIGINT the mapper process (it finishes its frame and exits); kill it after ``timeout_s``."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

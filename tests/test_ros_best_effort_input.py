@@ -14,14 +14,12 @@ the depth frames here (shared-memory transport, 512 KiB segment; see the profile
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import textwrap
-import threading
-import time
 
 import pytest
+from _ros_fixtures import spun_node, stop_mapper, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -82,9 +80,7 @@ def domain():
 
 
 def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
 
     clean = {k: v for k, v in os.environ.items() if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "TGSFORMER_DDS_PROFILE")}
     env = dict(clean, ROS_DOMAIN_ID=domain, OMP_NUM_THREADS="1")
@@ -93,43 +89,28 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
         cmd += ["-r", f"{n}:=/be/{n}"]
     log_path = tmp_path / "mapper.log"
     values: dict[str, str] = {}
-    ctx = rclpy.Context()
-    executors: list = []
-    with log_path.open("w") as log:
-        node_proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+    def on_diag(msg):
+        for st in msg.status:
+            if NODE in st.name:
+                values.clear()
+                values.update({kv.key: kv.value for kv in st.values})
+
+    def get(k):
+        return int(float(values.get(k, 0)))
+
+    def settled():
+        accounted = get("frames_processed") + get("frames_skipped") + get("frames_dropped") + get("queue")
+        return accounted >= get("received_image") and get("queue") == 0
+
+    with log_path.open("w") as log, spun_node("be_tester") as (tester, _):
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
-            rclpy.init(context=ctx)
-            tester = rclpy.create_node("be_tester", context=ctx)
-
-            def on_diag(msg):
-                for st in msg.status:
-                    if NODE in st.name:
-                        values.clear()
-                        values.update({kv.key: kv.value for kv in st.values})
-
             tester.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-            ex = SingleThreadedExecutor(context=ctx)
-            ex.add_node(tester)
-            executors.append(ex)
-            threading.Thread(target=ex.spin, daemon=True).start()
-            deadline = time.monotonic() + 120
-            while not values and time.monotonic() < deadline:
-                assert node_proc.poll() is None, log_path.read_text()
-                time.sleep(0.1)
-            assert values, f"no diagnostics from the node: {log_path.read_text()}"
+            assert wait_for(lambda: bool(values), 120, proc, "diagnostics"), f"no diagnostics from the node: {log_path.read_text()}"
             pub = subprocess.run([sys.executable, "-c", PUBLISHER], env=env, capture_output=True, text=True, timeout=180)
             assert pub.returncode == 0 and f"sent {FRAMES}" in pub.stdout, pub.stdout + pub.stderr
-
-            def get(k):
-                return int(float(values.get(k, 0)))
-
-            def settled():
-                accounted = get("frames_processed") + get("frames_skipped") + get("frames_dropped") + get("queue")
-                return accounted >= get("received_image") and get("queue") == 0
-
-            deadline = time.monotonic() + 60
-            while not settled() and time.monotonic() < deadline:
-                time.sleep(0.2)
+            wait_for(settled, 60, proc, "every received image accounted for")
             text = log_path.read_text()
             got = {k: get(k) for k in ("received_image", "received_depth", "received_camera_info", "received_pose", "frames_processed", "frames_skipped", "frames_dropped", "lost_image", "lost_depth")}
             print(f"sent {FRAMES}: {got}", {k: v for k, v in values.items() if k.startswith("dropped_") and v != "0"})
@@ -138,11 +119,4 @@ def test_best_effort_640x480_rgbd_at_5hz_reaches_the_pipeline(domain, tmp_path):
             assert got["frames_processed"] >= 1, (got, text)
             assert settled(), (got, values)
         finally:
-            node_proc.send_signal(signal.SIGINT)
-            try:
-                node_proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                node_proc.kill()
-            for ex in executors:
-                ex.shutdown()
-            rclpy.try_shutdown(context=ctx)
+            stop_mapper(proc)

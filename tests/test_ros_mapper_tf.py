@@ -11,14 +11,13 @@ test_ros_best_effort_input.py) on a loaded 2-core machine. Needs tf2_msgs (``mak
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from _ros_fixtures import spun_node, stop_mapper, wait_for
 
 pytestmark = pytest.mark.ros
 pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_tf2_msgs.py)")
@@ -47,10 +46,8 @@ def scene(tmp_path_factory):
 
 
 def test_mapping_from_tf_only(scene, domain):
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import OccupancyGrid
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
@@ -66,26 +63,17 @@ def test_mapping_from_tf_only(scene, domain):
     for k in ("image", "depth", "camera_info"):
         cmd += ["-r", f"{k}:=/tfm/{k}"]
     log_path = scene / "mapper.log"
-    ctx = rclpy.Context()
     clouds: dict[int, dict] = {}
     grids: list = []
     diag: dict[str, str] = {}
-    with log_path.open("w") as log:
+    with log_path.open("w") as log, spun_node("tf_tester") as (node, _):
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
-            rclpy.init(context=ctx)
-            node = rclpy.create_node("tf_tester", context=ctx)
             node.create_subscription(PointCloud2, f"/{NODE}/occupancy", lambda m: clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), 10)
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
             node.create_subscription(OccupancyGrid, f"/{NODE}/projected_map", grids.append, latched)
             node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NODE in st.name], 10)
-            ex = SingleThreadedExecutor(context=ctx)
-            ex.add_node(node)
-            threading.Thread(target=ex.spin, daemon=True).start()
-            deadline = time.monotonic() + 120
-            while (node.count_subscribers("/tfm/image") < 1 or node.count_subscribers("/tf") < 1) and time.monotonic() < deadline:
-                assert proc.poll() is None, log_path.read_text()
-                time.sleep(0.1)
+            assert wait_for(lambda: node.count_subscribers("/tfm/image") >= 1 and node.count_subscribers("/tf") >= 1, 120, proc, "the mapper's subscriptions"), log_path.read_text()
             assert node.count_subscribers("/tf_static") >= 1, log_path.read_text()
             assert node.count_subscribers("/camera/pose") == 0 and node.count_subscribers("/pose") == 0
             player = BagPlayer(scene / "bag", node=node, remap=BAG_TO_NODE, rate=1.0, publish_clock=True, services=False)
@@ -94,24 +82,14 @@ def test_mapping_from_tf_only(scene, domain):
             time.sleep(0.5)
             report = player.play()
             assert report.published.get("/tf", 0) >= FRAMES and report.published.get("/tf_static", 0) >= 1, report.published  # tgsformer play publishes TF
-            deadline = time.monotonic() + 90
-            while len(clouds) < FRAMES and time.monotonic() < deadline:
-                assert proc.poll() is None, log_path.read_text()
-                time.sleep(0.1)
-            deadline = time.monotonic() + 20
-            while not grids and time.monotonic() < deadline:
-                time.sleep(0.1)
+            wait_for(lambda: len(clouds) >= FRAMES, 90, proc, "occupancy")
+            wait_for(lambda: bool(grids), 20, proc, "~/projected_map")
             text = log_path.read_text()
             assert len(clouds) == FRAMES, (len(clouds), diag, text)
             assert int(diag.get("dropped_tf_extrapolation", 0)) == 0 and int(diag.get("dropped_tf_unconnected", 0)) == 0, diag
             assert int(diag.get("received_tf", 0)) >= FRAMES, diag
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            rclpy.try_shutdown(context=ctx)
+            stop_mapper(proc)
 
     # the same frames mapped offline from the bag's pose topic: TF composition gives the same poses
     import torch
