@@ -113,3 +113,71 @@ def test_mapping_from_tf_only(scene, domain):
         ix, iy = np.floor((fr.T_world_cam[:2, 3] - np.asarray(origin)) / res).astype(int)
         near = data[max(0, iy - 1) : iy + 2, max(0, ix - 1) : ix + 2]
         assert (near == 0).any(), (fr.T_world_cam[:3, 3], near)
+
+
+def test_odometry_of_base_link_in_odom_is_composed_with_tf(scene, domain):
+    """A VIO-style pose topic: ``nav_msgs/Odometry`` of ``base_link`` in ``odom``, with
+    ``map -> odom`` and ``base_link -> camera optical`` on /tf_static. The node must map the
+    camera at ``T_map_odom @ T_odom_base @ T_base_cam`` (the first frame's occupancy equals the
+    offline pipeline's at the true camera pose), and a pose in a frame TF does not know is dropped
+    as ``dropped_pose_frame_mismatch`` instead of being used as map."""
+    import torch
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from tf2_msgs.msg import TFMessage
+
+    from bags.run import iter_bag_frames
+    from msg_conversions.camera_info import msg_from_intrinsics
+    from msg_conversions.images import msg_from_depth_mm, msg_from_rgb
+    from msg_conversions.pointcloud import occupancy_from_msg
+    from msg_conversions.poses import msg_from_T
+    from nav_msgs.msg import Odometry
+    from diagnostic_msgs.msg import DiagnosticArray
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+    node_name = "odom_mapper"
+    env = dict(os.environ, OMP_NUM_THREADS="1", ROS_DOMAIN_ID=domain)
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", f"__node:={node_name}", "-p", "pose_type:=Odometry",
+           "-p", "sensor_qos:=reliable", "-p", "frame_policy:=all", "-p", "diagnostics_period_s:=0.3", "-p", "pose_wait_s:=1.0"]  # fmt: skip
+    for k in ("image", "depth", "camera_info", "pose"):
+        cmd += ["-r", f"{k}:=/odm/{k}"]
+    frames = list(iter_bag_frames(scene / "bag"))[:2]
+    T_map_odom = np.eye(4)
+    T_map_odom[:3, 3] = [0.7, -0.4, 0.0]
+    T_base_cam = np.array([[0, 0, 1, 0.1], [-1, 0, 0, 0.02], [0, -1, 0, 0.3], [0, 0, 0, 1]], dtype=float)
+    clouds: list = []
+    diag: dict[str, str] = {}
+    log_path = scene / "odom_mapper.log"
+    with log_path.open("w") as log, spun_node("odom_tester") as (node, _):
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            rel = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+            pubs = {k: node.create_publisher(t, f"/odm/{k}", rel) for k, t in (("image", Image), ("depth", Image), ("camera_info", CameraInfo), ("pose", Odometry))}
+            static = node.create_publisher(TFMessage, "/tf_static", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            node.create_subscription(PointCloud2, f"/{node_name}/occupancy", lambda m: clouds.append(occupancy_from_msg(m)), 10)
+            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if node_name in st.name], 10)
+            assert wait_for(lambda: node.count_subscribers("/odm/pose") >= 1 and node.count_subscribers("/tf_static") >= 1, 120, proc, "subscriptions"), log_path.read_text()
+            static.publish(TFMessage(transforms=[msg_from_T(T_map_odom, 0, "map", "TransformStamped", "odom"), msg_from_T(T_base_cam, 0, "base_link", "TransformStamped", "cam_optical")]))
+            time.sleep(1.0)
+
+            def send(fr, stamp, odom_frame="odom"):
+                T_odom_base = np.linalg.inv(T_map_odom) @ fr.T_world_cam @ np.linalg.inv(T_base_cam)
+                pubs["pose"].publish(msg_from_T(T_odom_base, stamp, odom_frame, "Odometry", "base_link"))
+                pubs["camera_info"].publish(msg_from_intrinsics(fr.K, fr.rgb.shape[:2], stamp, "cam_optical"))
+                pubs["depth"].publish(msg_from_depth_mm(np.round(np.nan_to_num(fr.depth_m) * 1000).astype(np.uint16), stamp, "cam_optical"))
+                pubs["image"].publish(msg_from_rgb(fr.rgb, stamp, "cam_optical"))
+
+            send(frames[0], time.time_ns())
+            assert wait_for(lambda: len(clouds) >= 1, 60, proc, "the first occupancy"), (diag, log_path.read_text())
+            send(frames[1], time.time_ns(), odom_frame="vio_world")  # TF cannot connect vio_world to map
+            assert wait_for(lambda: int(diag.get("dropped_pose_frame_mismatch", 0)) >= 1, 30, proc, "the frame mismatch"), diag
+            assert len(clouds) == 1 and int(diag.get("frames_processed", 0)) == 1, diag
+        finally:
+            stop_mapper(proc)
+
+    torch.set_num_threads(1)
+    pipeline = MappingPipeline.from_checkpoint(None)
+    want = pipeline.process(pipeline.make_frame(frames[0].rgb, frames[0].K, frames[0].T_world_cam, frames[0].depth_m, frames[0].stamp_ns))
+    a = set(map(tuple, np.round(clouds[0]["xyz"] / 0.08).astype(int).tolist()))
+    b = set(map(tuple, np.round(want.centers / 0.08).astype(int).tolist()))
+    assert b and len(a & b) / len(a | b) >= 0.99, (len(a), len(b), len(a & b))
