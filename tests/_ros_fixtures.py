@@ -48,3 +48,17 @@ def call(node, srv_type, name: str, timeout: float = 20.0):
     fut = cli.call_async(srv_type.Request())
     assert wait_for(fut.done, timeout, what=name)
     return fut.result()
+
+
+def stop_mapper(proc, timeout_s: float = 30.0) -> None:
+    """SIGINT the mapper process (it finishes its frame and exits); kill it after ``timeout_s``."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
