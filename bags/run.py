@@ -37,6 +37,16 @@ AUTO = "auto"
 
 NO_GROUND_TRUTH = "no ground truth in this bag"
 
+LEGACY_SKIP_NAMES = {
+    "dropped_no_camera_info": "no_camera_info",
+    "dropped_no_depth": "no_depth",
+    "dropped_no_pose": "no_pose",
+    "bad_image_data": "bad_image",
+    "dropped_size_mismatch": "size_mismatch",
+}
+"""The node's outcome names (what ``skipped`` counts since FrameSync decides) -> the names
+``tgsformer run`` printed before, still published under ``skipped_legacy``."""
+
 _IMAGE_TYPES = (T.IMAGE_TYPE, T.COMPRESSED_IMAGE_TYPE)
 if TYPE_CHECKING:
     from tgsformer_core.runtime.frame_sync import FrameSyncConfig
@@ -67,6 +77,8 @@ class RunReport:
         out = {
             "frames": self.frames,
             "skipped": self.skipped,
+            # the 0.1 names of the same counts, for scripts written against them (README: deprecated)
+            "skipped_legacy": {old: self.skipped[new] for new, old in LEGACY_SKIP_NAMES.items() if new in self.skipped},
             "step_ms_p50": round(float(np.percentile(ms, 50)), 1),
             "step_ms_p95": round(float(np.percentile(ms, 95)), 1),
             "final_memory_primitives": self.memory_primitives[-1] if self.memory_primitives else 0,

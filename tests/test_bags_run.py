@@ -47,3 +47,14 @@ def test_missing_topic_is_a_clear_error(bag, pipeline):
 
     with pytest.raises(BagError, match=r"topics \['/no/such/image'\] are missing"):
         run_bag(bag, pipeline=pipeline, progress=False, image_topic="/no/such/image")
+
+
+def test_summary_keeps_the_old_skip_names_under_skipped_legacy():
+    """Scripts written against 0.1's `tgsformer run` JSON (`no_pose`, `bad_image`, ...) still
+    find their counts: the node's names in `skipped`, the old ones in `skipped_legacy`."""
+    from bags.run import RunReport
+
+    r = RunReport(frames=3, skipped={"dropped_no_pose": 2, "bad_image_data": 1, "skipped_rate": 4})
+    s = r.summary()
+    assert s["skipped"] == {"dropped_no_pose": 2, "bad_image_data": 1, "skipped_rate": 4}
+    assert s["skipped_legacy"] == {"no_pose": 2, "bad_image": 1}
