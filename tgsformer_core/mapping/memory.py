@@ -328,6 +328,7 @@ class GaussianMemory:
         near_m: float,
         far_m: float,
         method: Literal["index", "brute_force"] = "index",
+        pixel_valid: Tensor | None = None,  # [H, W] bool: pixels that observed something
     ) -> tuple[GaussianSet, Tensor]:
         """Stored primitives whose means lie in the camera frustum, and their handles.
 
@@ -335,6 +336,10 @@ class GaussianMemory:
         depth ``near_m <= z <= far_m``. ``method="index"`` tests only the slots of the hash cells
         overlapping the frustum's world bounding box; ``"brute_force"`` projects every stored
         primitive (the reference, and the benchmark baseline). Both return the same set.
+
+        ``pixel_valid`` (optional) keeps only the primitives whose mean projects onto a True
+        pixel (nearest pixel centre): a pixel without a depth return is no evidence about what
+        lies along its ray, so what is stored behind it must not be retrieved (and rewritten).
 
         Returns:
             ``(gs, handles)``: ``K`` primitives (detached copies) and ``[K] int64`` opaque handles,
@@ -350,7 +355,15 @@ class GaussianMemory:
         else:
             cand = self._frustum_candidates(K, T, H, W, float(near_m), float(far_m))
         inside = in_frustum(self._means[cand], K, T, (H, W), float(near_m), float(far_m))
-        slots = torch.sort(cand[inside]).values
+        cand = cand[inside]
+        if pixel_valid is not None:
+            if not isinstance(pixel_valid, Tensor) or pixel_valid.shape != (H, W) or pixel_valid.dtype != torch.bool:
+                raise ValueError(f"pixel_valid: expected a [{H}, {W}] bool tensor, got {getattr(pixel_valid, 'shape', type(pixel_valid).__name__)} {getattr(pixel_valid, 'dtype', '')}")
+            u, v, _ = project_to_image(self._means[cand], K, T)
+            col = torch.floor(u + 0.5).long().clamp_(0, W - 1)
+            row = torch.floor(v + 0.5).long().clamp_(0, H - 1)
+            cand = cand[pixel_valid.to(self.device)[row, col]]
+        slots = torch.sort(cand).values
         return self._gather(slots), slots | (self._epoch << _SLOT_BITS)
 
     def _frustum_candidates(self, K: Tensor, T: Tensor, H: int, W: int, near_m: float, far_m: float) -> Tensor:

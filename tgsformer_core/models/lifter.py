@@ -31,6 +31,12 @@ from tgsformer_core.models.config import LifterConfig
 from tgsformer_core.geometry.gaussians import GaussianSet, rotmat_to_quat
 
 
+def valid_depth_pixels(depth_m: Tensor, min_depth_m: float, max_depth_m: float) -> Tensor:
+    """``depth_m: [..., H, W]`` metres -> same-shape bool: a usable return (finite, in
+    ``[min_depth_m, max_depth_m]``). 0 / NaN / inf / beyond range carry no evidence at all."""
+    return torch.isfinite(depth_m) & (depth_m >= min_depth_m) & (depth_m <= max_depth_m)
+
+
 def sample_depth_grid(
     depth_m: Tensor,  # [B, 1, H, W] metres
     grid_hw: tuple[int, int],
@@ -49,7 +55,7 @@ def sample_depth_grid(
         raise ValueError(f"depth_m: expected H, W divisible by grid_hw={grid_hw}, got {H}x{W}")
     ch, cw = H // gh, W // gw
     d = depth_m.reshape(B, gh, ch, gw, cw).permute(0, 1, 3, 2, 4).reshape(B, gh * gw, ch * cw)
-    ok = torch.isfinite(d) & (d >= min_depth_m) & (d <= max_depth_m)
+    ok = valid_depth_pixels(d, min_depth_m, max_depth_m)
     r = torch.arange(ch, device=d.device, dtype=torch.float64)
     c = torch.arange(cw, device=d.device, dtype=torch.float64)
     dist = ((r[:, None] - (ch - 1) / 2) ** 2 + (c[None, :] - (cw - 1) / 2) ** 2).reshape(-1)  # [ch*cw]

@@ -30,7 +30,7 @@ from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
 from tgsformer_core.models.image_encoder import ImageEncoder
-from tgsformer_core.models.lifter import GaussianLifter
+from tgsformer_core.models.lifter import GaussianLifter, valid_depth_pixels
 from tgsformer_core.models.temporal import DualTemporalEncoder
 
 
@@ -228,6 +228,19 @@ class TGSFormer(nn.Module):
         fuse = self.cfg.variant not in ("tgsformer_c", "no_cavf")
         return GaussianMemory(f.voxel_size_m, f.temperature, f.p, f.h_max, self.cfg.embed_dim, self.cfg.memory.cell_size_m, device, p.dtype, fuse=fuse)
 
+    def _observed_pixels(self, frame: Frame) -> Tensor | None:
+        """``[H, W] bool`` pixels of a sensor-depth frame with a usable return (None: every pixel).
+
+        The memory retrieves (and so may rewrite) only history seen through these pixels: a
+        pixel without a return (0 / NaN / inf / out of range) is not evidence of free space, so
+        frames with holes or no valid depth at all leave what is stored behind the holes intact.
+        A predicted depth prior (``depth_anything``) observes every pixel.
+        """
+        if frame.depth is None or self.cfg.depth_prior.source != "sensor":
+            return None
+        c = self.cfg.lifter
+        return valid_depth_pixels(frame.depth[0, 0], c.min_depth_m, c.max_depth_m)
+
     def step(self, frame: Frame, memory, grid: VoxelGrid | None = None, all_stage_probs: bool | None = None, splat_stages: Sequence[str] | None = None) -> StepOutput:
         """One embodied step on a batch of one frame; mutates ``memory``.
 
@@ -253,7 +266,7 @@ class TGSFormer(nn.Module):
         local = stages[f"gse{len(self.gse)}"] if len(self.gse) else lifted[0]
         timer.lap("gse")
         m = self.cfg.memory
-        retrieved, handles = memory.query_fov(ctx.K, ctx.T_world_cam, frame.image_hw, m.near_m, m.far_m)
+        retrieved, handles = memory.query_fov(ctx.K, ctx.T_world_cam, frame.image_hw, m.near_m, m.far_m, pixel_valid=self._observed_pixels(frame))
         retrieved = retrieved.to(local.device, local.dtype)
         timer.lap("memory_query")
         if variant == "tgsformer_c":  # concatenation baseline: no DTE, no CAVF
