@@ -8,14 +8,23 @@ import copy
 import numpy as np
 import pytest
 import torch
+from _model_fixtures import (
+    camera_pose,
+    intrinsics,
+    render,
+    scene_grid,
+    small_tiny_config,
+)
+from test_memory import HW, K, brute_force_fov, random_map, random_pose
 
 from tgsformer_core.geometry.camera import project_to_image
-from tgsformer_core.runtime.pose_gate import PoseGate, PoseVerdict, valid_depth_fraction, valid_depth_mask
-
 from tgsformer_core.mapping.frame import Frame
-
-from _model_fixtures import camera_pose, intrinsics, render, scene_grid, small_tiny_config
-from test_memory import HW, K, brute_force_fov, random_map, random_pose
+from tgsformer_core.runtime.pose_gate import (
+    PoseGate,
+    PoseVerdict,
+    valid_depth_fraction,
+    valid_depth_mask,
+)
 
 S = 1_000_000_000  # ns per second
 

@@ -14,15 +14,19 @@ that are always written together. A spatial hash maps coarse cells (a whole numb
 about ``cell_size_m`` wide) to the slots inside them, so a frustum query and an update cost time
 proportional to what lies near the frustum, not to the size of the map.
 
-Files: ``save`` writes the live primitives as safetensors with JSON metadata, atomically (temp file
-in the same folder, then ``os.replace``); ``GaussianMemory.load`` validates and rebuilds.
+Files: ``save`` writes the live primitives as safetensors with JSON metadata (incl. a sha256 of the
+content), atomically (temp file in the same folder, fsync, ``os.replace``, fsync of the folder);
+``GaussianMemory.load`` verifies the checksum, validates and rebuilds.
 Not thread-safe: one owner mutates the memory.
 """
 
 from __future__ import annotations
 
+import glob
+import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import tempfile
@@ -48,6 +52,9 @@ _SLOT_BITS = 32
 _SLOT_MASK = (1 << _SLOT_BITS) - 1
 _EPOCH_MOD = 1 << 30
 _TENSOR_NAMES = ("means", "scales", "rotations", "opacities", "sem_logits")
+CHECKSUM_KEY = "payload_sha256"
+"""Metadata entry holding :func:`payload_checksum` of the file (absent in files saved before it)."""
+_log = logging.getLogger(__name__)
 
 
 def _positive(name: str, value: float) -> float:
@@ -457,8 +464,11 @@ class GaussianMemory:
     def save(self, path: str | os.PathLike) -> None:
         """Write the live primitives and config to ``path`` (safetensors), atomically.
 
-        The bytes go to a temporary file in the same folder, are fsynced, and then replace
-        ``path`` with ``os.replace``: a crash mid-save leaves any previous file intact.
+        The bytes go to a temporary file in the same folder, are fsynced, then replace ``path``
+        with ``os.replace``, and the folder is fsynced so the rename itself survives a power
+        cut: a crash mid-save leaves any previous file intact. Temporary files of this map left
+        by an earlier crashed save (``.<name>.*.tmp``) are removed first. The metadata carries
+        ``payload_sha256`` (:func:`payload_checksum`), checked by :meth:`load`.
         """
         path = Path(path)
         gs = self.all().to("cpu")
@@ -472,7 +482,11 @@ class GaussianMemory:
             "config": json.dumps(self.config()),
             "count": str(len(gs)),
         }
+        # the checksum covers the header as written (offsets are relative to the data), so
+        # serialise once without it, hash, and serialise again with it (same tensor bytes)
+        metadata[CHECKSUM_KEY] = payload_checksum(safetensors_save(tensors, metadata=metadata))
         data = safetensors_save(tensors, metadata=metadata)
+        remove_orphan_temp_files(path)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.close(fd)
         try:
@@ -481,6 +495,7 @@ class GaussianMemory:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+        _fsync_dir(path.parent)
 
     @classmethod
     def load(
@@ -499,8 +514,10 @@ class GaussianMemory:
 
         Raises:
             FileNotFoundError: no such file.
-            ValueError: not a readable safetensors file, not a memory file, a newer format, a
-                feature_dim other than ``feature_dim``, or inconsistent contents.
+            ValueError: not a readable safetensors file, not a memory file, a payload checksum
+                that does not match (bytes changed or appended), a newer format, a feature_dim
+                other than ``feature_dim``, or inconsistent contents. A file written before
+                checksums existed (no ``payload_sha256``) still loads, with a logged warning.
         """
         path = Path(path)
         if not path.is_file():
@@ -513,6 +530,7 @@ class GaussianMemory:
             raise ValueError(f"{path}: not a readable safetensors file (corrupted or truncated?): {e}") from e
         if metadata.get("format") != FORMAT_NAME:
             raise ValueError(f"{path}: metadata 'format': expected {FORMAT_NAME!r}, got {metadata.get('format')!r}")
+        _verify_checksum(path, metadata)
         try:
             version = int(metadata.get("format_version", ""))
             config = json.loads(metadata["config"])
@@ -555,6 +573,80 @@ class GaussianMemory:
         else:  # a dtype change moved a mean across a voxel face: merge as any insert would
             mem.insert(gs)
         return mem
+
+
+def _header_and_payload(data: bytes) -> tuple[dict, bytes]:
+    """``(header dict, tensor bytes)`` of a safetensors byte string (ValueError if malformed)."""
+    if len(data) < 8:
+        raise ValueError(f"{len(data)} bytes: shorter than the 8-byte header length")
+    n = int.from_bytes(data[:8], "little")
+    if n > len(data) - 8:
+        raise ValueError(f"header length {n} exceeds the file ({len(data)} bytes)")
+    header = json.loads(data[8 : 8 + n])
+    if not isinstance(header, dict):
+        raise ValueError("header is not a JSON object")
+    return header, data[8 + n :]
+
+
+def payload_checksum(data: bytes) -> str:
+    """sha256 (hex) of a safetensors file's content, independent of how its header is spelled.
+
+    Hashes the header as canonical JSON (sorted keys, without ``__metadata__.payload_sha256``:
+    tensor names, dtypes, shapes, offsets and every other metadata entry) followed by all bytes
+    after the header, so a changed byte anywhere or bytes appended at the end change it.
+    """
+    header, payload = _header_and_payload(data)
+    header = dict(header)
+    meta = dict(header.get("__metadata__") or {})
+    meta.pop(CHECKSUM_KEY, None)
+    header["__metadata__"] = meta
+    h = hashlib.sha256(json.dumps(header, sort_keys=True, separators=(",", ":")).encode())
+    h.update(payload)
+    return h.hexdigest()
+
+
+def _verify_checksum(path: Path, metadata: dict) -> None:
+    want = metadata.get(CHECKSUM_KEY)
+    if want is None:
+        _log.warning("%s: no %s in the metadata (written before map checksums): loading it unverified; save it again to add one", path, CHECKSUM_KEY)
+        return
+    try:
+        got = payload_checksum(path.read_bytes())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: corrupted: cannot compute the payload checksum ({e})") from e
+    if got != want:
+        raise ValueError(f"{path}: corrupted: payload checksum mismatch (sha256 {got[:16]}..., the metadata says {str(want)[:16]}...): bytes were changed or appended after it was saved")
+
+
+def remove_orphan_temp_files(path: str | os.PathLike) -> list[Path]:
+    """Delete ``.<name>.*.tmp`` files beside ``path`` left by saves that crashed (kill -9,
+    power cut) before their rename; returns what was removed. Only this map's temp files."""
+    path = Path(path)
+    removed = []
+    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if p.is_file() and not p.is_symlink():
+                p.unlink()
+                removed.append(p)
+        except OSError as e:
+            _log.warning("could not remove the orphan temp file %s: %s", p, e)
+    if removed:
+        _log.info("removed %d orphan temp file(s) of an interrupted save: %s", len(removed), ", ".join(p.name for p in removed))
+    return removed
+
+
+def _fsync_dir(folder: Path) -> None:
+    """fsync a folder so a rename inside it is durable (no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on a folder; the file itself was fsynced
+    finally:
+        os.close(fd)
 
 
 def _write_file(path: str, data: bytes) -> None:
