@@ -120,13 +120,13 @@ def test_every_kind_of_corrupt_file_is_refused_with_a_clear_error(saved, tmp_pat
 
 def test_file_without_checksum_still_loads_with_a_warning(saved, tmp_path, caplog):
     mem, _, data = saved
-    n, header = _header(data)
+    _, header = _header(data)
     meta = dict(header["__metadata__"])
     del meta[CHECKSUM_KEY]
     from safetensors import safe_open
 
     with safe_open(str(saved[1]), framework="pt") as f:
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
     old = tmp_path / "v1_no_checksum.safetensors"
     old.write_bytes(safetensors_save(tensors, metadata=meta))  # what 0.2 and earlier wrote
     with caplog.at_level(logging.WARNING, logger="tgsformer_core.mapping.memory"):
