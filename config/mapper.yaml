@@ -58,7 +58,23 @@ mapper:
     input_timeout_s: 5.0
     # each kind of problem is logged at its first occurrence, then at most once per this period (with the count)  (range [0, 86400])
     log_period_s: 10.0
-    # file the ~/save_map service writes (and load_map_on_start reads)
+    # pose gate: a frame whose camera moved faster than this since the last mapped frame (plus max_jump_m) is not mapped (dropped_pose_jump) unless relocalize_frames consecutive frames agree  (range [0.01, 1000])
+    max_speed_m_s: 5.0
+    # pose gate: distance always allowed between consecutive mapped frames, whatever the time between them  (range [0.001, 10000])
+    max_jump_m: 1.0
+    # pose gate: this many consecutive jumped frames that agree with each other are accepted as a relocalisation (pose_relocalized, logged)  (range [2, 1000])
+    relocalize_frames: 3
+    # frames whose share of depth pixels with a return (finite, in the model's depth range) is below this are not mapped (dropped_low_valid_depth); pixels without a return never erase the map  (range [0, 1])
+    min_valid_depth_fraction: 0.05
+    # an image or depth message larger than this (bytes) is dropped on arrival (dropped_oversize_image / dropped_oversize_depth)  (range [1, 17179869184])
+    max_image_bytes: 67108864
+    # byte bound of the pending images and, separately, of the buffered depth images (oldest dropped, as with queue_size)  (range [1, 68719476736])
+    max_buffer_bytes: 268435456
+    # the only folder ~/save_map writes to and load_map_on_start reads from; '' = the folder of a start-up map_path, else $ROS_HOME/tgsformer_maps  (read-only: restart to change)
+    map_dir: ''
+    # let map_path be any path (absolute, '..'), as before 0.3: only for a trusted DDS domain  (read-only: restart to change)
+    allow_any_map_path: false
+    # map file name inside map_dir that ~/save_map writes (and load_map_on_start reads); absolute paths and '..' are refused unless allow_any_map_path
     map_path: ''
     # load map_path at start when it exists  (read-only: restart to change)
     load_map_on_start: false

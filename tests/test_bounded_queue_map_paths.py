@@ -105,13 +105,31 @@ def test_opt_out_allows_any_path(tmp_path):
     assert resolve_map_file(tmp_path, "../m.safetensors", allow_any=True) == tmp_path / "../m.safetensors"
 
 
-def test_startup_location_keeps_old_absolute_map_path_working(tmp_path, monkeypatch):
+def test_startup_location_keeps_old_map_path_working(tmp_path, monkeypatch):
     monkeypatch.setenv("ROS_HOME", str(tmp_path / "roshome"))
+    monkeypatch.chdir(tmp_path)
     assert startup_map_location("", str(tmp_path / "maps" / "m.safetensors"), False) == (tmp_path / "maps", "m.safetensors")
-    assert startup_map_location("", "m.safetensors", False) == (tmp_path / "roshome" / "tgsformer_maps", "m.safetensors")
-    assert startup_map_location(str(tmp_path), "", False) == (tmp_path, "")
-    with pytest.raises(MapPathError):
-        startup_map_location(str(tmp_path), "/abs/m.safetensors", False)  # map_dir given: names only
-    with pytest.raises(MapPathError):
-        startup_map_location("", "/abs/../m.safetensors", False)
+    assert startup_map_location("", "demo_out/m.safetensors", False) == (tmp_path / "demo_out", "m.safetensors")  # relative to the cwd, as 0.2
+    assert startup_map_location("", "", False) == (tmp_path / "roshome" / "tgsformer_maps", "")
+    assert startup_map_location(str(tmp_path), "m.safetensors", False) == (tmp_path, "m.safetensors")
+    for bad in ("/abs/m.safetensors", "../m.safetensors"):
+        with pytest.raises(MapPathError):
+            startup_map_location(str(tmp_path), bad, False)  # map_dir given: names inside it only
     assert startup_map_location(str(tmp_path), "/abs/m.safetensors", True) == (tmp_path, "/abs/m.safetensors")
+
+
+def test_frame_sync_buffers_are_bounded_in_bytes():
+    """FrameSync with the node's defaults: 32 depth images of 24 MB and 32 images of 24 MB hold
+    at most max_buffer_bytes each (before: 32 x 24 MB of depth alone, 611 MB measured)."""
+    from msg_conversions.poses import interpolate_pose
+    from tgsformer_core.runtime.frame_sync import FrameSync, FrameSyncConfig, Kind, Reason
+
+    sync = FrameSync(FrameSyncConfig(queue_size=32, max_buffer_bytes=100 * 2**20), interpolate=interpolate_pose)
+    big = 24 * 2**20
+    drops = []
+    for i in range(32):
+        sync.add_depth(i, object(), (2000, 3000), nbytes=big)
+        drops += sync.add_image(i, object(), (2000, 3000), i, nbytes=big)
+    assert sync.buffered_bytes <= 2 * 100 * 2**20 and sync.queue_len == 4
+    assert len(drops) == 28 and all(d.kind is Kind.DROP and d.reason is Reason.QUEUE_FULL for d in drops)
+    assert "max_buffer_bytes" in drops[0].detail

@@ -5,9 +5,9 @@ trusted: it names a file *inside* ``map_dir`` (fixed at start-up, read-only), wi
 path, no ``..`` and no symlink leading out of the folder. ``allow_any_map_path`` (read-only,
 for a user who really wants the old behaviour) lifts the restriction.
 
-Compatibility: a node started with an absolute ``map_path`` and no ``map_dir`` (how 0.2 was
-configured) gets ``map_dir`` = that file's folder and ``map_path`` = its name, so existing launch
-files keep working, and a peer can still only write inside that folder.
+Compatibility: a node started with a ``map_path`` and no ``map_dir`` (how 0.2 was configured)
+gets ``map_dir`` = that file's folder and ``map_path`` = its name, so existing launch files keep
+working, and a peer can then only write inside that folder.
 """
 
 from __future__ import annotations
@@ -47,21 +47,22 @@ def check_map_name(map_path: str) -> str | None:
 def startup_map_location(map_dir: str, map_path: str, allow_any: bool) -> tuple[Path, str]:
     """``(map folder, map_path)`` the node runs with, from its start-up parameters.
 
-    An absolute ``map_path`` with an empty ``map_dir`` is split into folder + name (0.2
-    configurations); otherwise ``map_dir`` (default :func:`default_map_dir`) is used as given.
+    Start-up parameters come from whoever launches the node, so they are trusted: with an empty
+    ``map_dir`` a non-empty ``map_path`` (absolute, or relative to the working directory, as 0.2
+    took it) is split into its folder and file name. With ``map_dir`` given (or neither: the
+    default :func:`default_map_dir`), ``map_path`` must be a name inside it.
 
     Raises:
-        MapPathError: ``map_path`` is not a plain name inside the folder (and not ``allow_any``).
+        MapPathError: ``map_dir`` given and ``map_path`` not a plain name inside it (unless ``allow_any``).
     """
-    if allow_any:
-        return (Path(map_dir).expanduser() if map_dir else default_map_dir()), map_path
-    if map_path and not map_dir and PurePath(map_path).is_absolute() and ".." not in PurePath(map_path).parts:
-        p = Path(map_path)
-        return p.parent, p.name
+    if not map_dir and map_path and not allow_any:
+        p = Path(map_path).expanduser().absolute()
+        return Path(os.path.normpath(p.parent)), p.name
     folder = Path(map_dir).expanduser() if map_dir else default_map_dir()
-    err = check_map_name(map_path)
-    if err:
-        raise MapPathError(f"parameter map_path: {err}")
+    if not allow_any:
+        err = check_map_name(map_path)
+        if err:
+            raise MapPathError(f"parameter map_path: {err}")
     return folder, map_path
 
 

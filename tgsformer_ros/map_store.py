@@ -29,6 +29,7 @@ class MapStore:
         if not path:
             return False, "parameter map_path is empty: set it (ros2 param set <node> map_path /path/map.safetensors)"
         try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
             with self.lock:
                 self.pipeline.save_map(path)
                 n = self.pipeline.num_primitives

@@ -52,8 +52,10 @@ from msg_conversions.pointcloud import msg_from_occupancy
 from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
 from msg_conversions.stamps import stamp_from_ns, stamp_ns_from_msg
 from tgsformer_core.runtime.frame_sync import FrameSync, Kind, Reason, SyncedFrame
+from tgsformer_core.runtime.pose_gate import PoseGate, PoseVerdict
 
 from .diagnostics import Health, ProblemLog, diagnostic_array
+from .map_paths import MapPathError, check_map_name, resolve_map_file, startup_map_location
 from .map_store import MapStore
 from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field
 from .worker import Worker
@@ -144,6 +146,8 @@ class MapperNode(Node):
             if field.metadata.get("read_only"):
                 return SetParametersResult(successful=False, reason=f"{p.name} is read-only: restart the node to change it")
             err = check_value(p.name, p.value)
+            if p.name == "map_path" and not err and not self.cfg.allow_any_map_path:
+                err = check_map_name(p.value)  # a DDS peer may only name a file inside map_dir
             if err:
                 return SetParametersResult(successful=False, reason=f"{p.name}: {err}")
         return SetParametersResult(successful=True)
@@ -159,6 +163,7 @@ class MapperNode(Node):
         self.health.window_s = self.cfg.diagnostics_window_s
         self.health.input_timeout_s = self.cfg.input_timeout_s
         self.problems.period_s = self.cfg.log_period_s
+        self._configure_pose_gate()
         if "publish_gaussians" in updates:
             self._set_publish_gaussians(self.cfg.publish_gaussians)
 
@@ -178,14 +183,49 @@ class MapperNode(Node):
         self.problems = ProblemLog(self.get_logger(), self.cfg.log_period_s)
         self.sync = FrameSync(self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose)
         self.store = MapStore(pipeline, self._model_lock, self.get_logger())
+        self.pose_gate = PoseGate(self.cfg.max_speed_m_s, self.cfg.max_jump_m, self.cfg.relocalize_frames)
         self._last_map_wall = 0.0
+        self._init_map_dir()
         if self.cfg.load_map_on_start and self.cfg.map_path:
-            self.store.load_at_start(self.cfg.map_path)
+            try:
+                self.store.load_at_start(str(self._map_file()))
+            except MapPathError as e:
+                self.get_logger().error(f"load_map_on_start: {e}; starting with an empty map")
         if self.cfg.rerun:
             self.viz = self._make_visualizer(self.cfg.rerun)
         self._worker = Worker(self._step, self._on_worker_error)
 
+    def _init_map_dir(self) -> None:
+        """The one folder map files are written to / read from (see :mod:`.map_paths`); a 0.2
+        start-up ``map_path`` with a folder is split into ``map_dir`` + file name."""
+        try:
+            folder, name = startup_map_location(self.cfg.map_dir, self.cfg.map_path, self.cfg.allow_any_map_path)
+        except MapPathError as e:
+            raise StartupError(str(e)) from e
+        self.map_dir = folder
+        if name != self.cfg.map_path:
+            self.cfg = dataclasses.replace(self.cfg, map_path=name)
+            self.set_parameters([Parameter("map_path", Parameter.Type.STRING, name)])  # callbacks not registered yet
+        scope = "any path (allow_any_map_path)" if self.cfg.allow_any_map_path else f"only inside {folder}"
+        self.get_logger().info(f"map files: {scope}; map_path {name!r}")
+
+    def _map_file(self):
+        """The file ``map_path`` names now (``MapPathError`` when it would leave ``map_dir``)."""
+        return resolve_map_file(self.map_dir, self.cfg.map_path, self.cfg.allow_any_map_path)
+
+    def _configure_pose_gate(self) -> None:
+        g, c = self.pose_gate, self.cfg
+        g.max_speed_m_s, g.max_jump_m, g.relocalize_frames = c.max_speed_m_s, c.max_jump_m, c.relocalize_frames
+
     # ------------------------------------------------------------------ 3. subscriptions: validate + queue
+
+    def _oversize(self, kind: str, msg: Image) -> bool:
+        """Drop (count + log) a message over ``max_image_bytes`` before anything copies it."""
+        n = max(len(msg.data), msg.step * msg.height)
+        if n <= self.cfg.max_image_bytes:
+            return False
+        self._warn(f"dropped_oversize_{kind}", f"{kind} dropped: {msg.width}x{msg.height} {msg.encoding} is {n} bytes, over max_image_bytes={self.cfg.max_image_bytes}")
+        return True
 
     def _create_subscriptions(self) -> None:
         qos = qos_profile_sensor_data if self.cfg.sensor_qos == "sensor_data" else RELIABLE_10
@@ -196,6 +236,8 @@ class MapperNode(Node):
 
     def _on_image(self, msg: Image) -> None:
         self.health.received("image", msg.header.frame_id)
+        if self._oversize("image", msg):
+            return
         try:
             bpp = bytes_per_pixel(msg.encoding)
         except ConversionError as e:
@@ -204,7 +246,7 @@ class MapperNode(Node):
         if msg.height == 0 or msg.width == 0 or msg.step < msg.width * bpp or len(msg.data) < msg.step * msg.height:
             self._warn("bad_image_data", f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}")
             return
-        for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns()):
+        for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns(), nbytes=len(msg.data)):
             self._warn(d.reason.value, d.detail)
         self._worker.wake()
 
@@ -213,7 +255,9 @@ class MapperNode(Node):
         if msg.encoding not in DEPTH_ENCODINGS:
             self._warn("bad_depth_encoding", f"depth dropped: encoding {msg.encoding!r}, expected 16UC1 (mm) or 32FC1 (m)")
             return
-        self.sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width))
+        if self._oversize("depth", msg):
+            return
+        self.sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), nbytes=len(msg.data))
         self._worker.wake()
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
@@ -271,6 +315,7 @@ class MapperNode(Node):
         with self._model_lock:
             self.pipeline.reset()
             self.sync.forget_mapped()
+            self.pose_gate.reset()
         self.health.count("resets")
         self.health.reset_window()
         self._publish_map(empty=True)
@@ -279,7 +324,13 @@ class MapperNode(Node):
         return response
 
     def _on_save_map(self, request, response):
-        response.success, response.message = self.store.save(self.cfg.map_path)
+        try:
+            path = self._map_file()
+        except MapPathError as e:
+            self._warn("bad_map_path", f"~/save_map refused: {e}")
+            response.success, response.message = False, f"refused: {e}"
+            return response
+        response.success, response.message = self.store.save(str(path))
         return response
 
     # ------------------------------------------------------------------ 6. timers
@@ -309,6 +360,7 @@ class MapperNode(Node):
             "memory_mb": round(self.pipeline.memory_bytes / 2**20, 3),
             "queue": self.sync.queue_len,
             "max_queue_seen": self.sync.max_queue_seen,
+            "buffered_mb": round(self.sync.buffered_bytes / 2**20, 3),
             "frame_policy": self.cfg.frame_policy,
         }
 
@@ -360,7 +412,10 @@ class MapperNode(Node):
         if fr.reset_map:
             with self._model_lock:
                 self.pipeline.reset()
+                self.pose_gate.reset()
             self._warn(Reason.TIME_JUMP.value, f"time went backwards (a looped bag?): stamp {fr.stamp_ns} is more than time_jump_back_s={self.cfg.time_jump_back_s} before the last mapped frame: the map was reset")
+        if not self._plausible(fr, depth):
+            return
         t0 = time.monotonic()
         with self._model_lock:
             frame = self.pipeline.make_frame(rgb, fr.K, fr.T_world_cam, depth, fr.stamp_ns)
@@ -378,6 +433,25 @@ class MapperNode(Node):
             self._log_rerun(result, rgb, depth, fr.K, fr.T_world_cam, latency_ms, worker_ms)
         if self.cfg.map_publish_period_s > 0 and done - self._last_map_wall >= self.cfg.map_publish_period_s:
             self._publish_map(stamp=stamp)
+
+    def _plausible(self, fr: SyncedFrame, depth) -> bool:
+        """Outliers never reach the memory: too little valid depth, or a pose jump the pose gate
+        rejects (counted, logged); a confirmed relocalisation is accepted and said."""
+        if depth is not None:
+            frac = self.pipeline.valid_depth_fraction(depth)
+            if frac < self.cfg.min_valid_depth_fraction:
+                self._warn("dropped_low_valid_depth", f"frame not mapped: {100 * frac:.1f} % of its depth pixels have a return (min_valid_depth_fraction={self.cfg.min_valid_depth_fraction})")
+                return False
+        with self._model_lock:
+            d = self.pose_gate.check(fr.stamp_ns, fr.T_world_cam)
+        if d.verdict is PoseVerdict.OUT_OF_RANGE:
+            self._warn("dropped_pose_out_of_range", f"frame not mapped: camera at {fr.T_world_cam[:3, 3].tolist()} is not finite or further than {self.pose_gate.max_abs_position_m:g} m from the map origin")
+        elif d.verdict is PoseVerdict.REJECT:
+            self._warn("dropped_pose_jump", f"frame not mapped: the camera jumped {d.jump_m:.3g} m since the last mapped frame, more than max_jump_m + max_speed_m_s * dt = {d.allowed_m:.3g} m (accepted once {self.cfg.relocalize_frames} consecutive frames agree)")
+        elif d.verdict is PoseVerdict.RELOCALIZED:
+            self.health.count("pose_relocalized")
+            self.problems.warning("pose_relocalized", f"relocalisation: the camera jumped {d.jump_m:.3g} m and {self.cfg.relocalize_frames} consecutive frames agree: mapping at the new place")
+        return d.accepted
 
     def _publish_map(self, stamp=None, empty: bool = False) -> None:
         """``~/map`` (+ markers); a failure is counted as ``publish_errors``, never raised."""
@@ -427,8 +501,11 @@ class MapperNode(Node):
             self.get_logger().error("the worker did not finish its frame within 30 s")
         self._shut_down = True
         cfg = getattr(self, "cfg", None)
-        if cfg is not None and cfg.save_map_on_shutdown and cfg.map_path and hasattr(self, "store"):
-            self.store.save_on_shutdown(cfg.map_path)
+        if cfg is not None and cfg.save_map_on_shutdown and cfg.map_path and hasattr(self, "store") and hasattr(self, "map_dir"):
+            try:
+                self.store.save_on_shutdown(str(self._map_file()))
+            except MapPathError as e:
+                self.get_logger().error(f"on shutdown: map not saved: {e}")
         if self.viz is not None:
             self.viz.close()
             self.viz = None

@@ -68,7 +68,15 @@ class MapperConfig:
     diagnostics_window_s: float = _p(10.0, "the diagnostics level (OK / WARN / ERROR) is judged over drops and errors of this last window", None, False, (0.1, DAY_S))
     input_timeout_s: float = _p(5.0, "diagnostics report STALE when no image arrived for this long", None, False, (0.1, DAY_S))
     log_period_s: float = _p(10.0, "each kind of problem is logged at its first occurrence, then at most once per this period (with the count)", None, False, (0.0, DAY_S))
-    map_path: str = _p("", "file the ~/save_map service writes (and load_map_on_start reads)")
+    max_speed_m_s: float = _p(5.0, "pose gate: a frame whose camera moved faster than this since the last mapped frame (plus max_jump_m) is not mapped (dropped_pose_jump) unless relocalize_frames consecutive frames agree", None, False, (0.01, 1_000.0))
+    max_jump_m: float = _p(1.0, "pose gate: distance always allowed between consecutive mapped frames, whatever the time between them", None, False, (0.001, 10_000.0))
+    relocalize_frames: int = _p(3, "pose gate: this many consecutive jumped frames that agree with each other are accepted as a relocalisation (pose_relocalized, logged)", None, False, (2, 1_000))
+    min_valid_depth_fraction: float = _p(0.05, "frames whose share of depth pixels with a return (finite, in the model's depth range) is below this are not mapped (dropped_low_valid_depth); pixels without a return never erase the map", None, False, (0.0, 1.0))
+    max_image_bytes: int = _p(64 * 2**20, "an image or depth message larger than this (bytes) is dropped on arrival (dropped_oversize_image / dropped_oversize_depth)", None, False, (1, 2**34))
+    max_buffer_bytes: int = _p(256 * 2**20, "byte bound of the pending images and, separately, of the buffered depth images (oldest dropped, as with queue_size)", None, False, (1, 2**36))
+    map_dir: str = _p("", "the only folder ~/save_map writes to and load_map_on_start reads from; '' = the folder of a start-up map_path, else $ROS_HOME/tgsformer_maps", None, True)
+    allow_any_map_path: bool = _p(False, "let map_path be any path (absolute, '..'), as before 0.3: only for a trusted DDS domain", None, True)
+    map_path: str = _p("", "map file name inside map_dir that ~/save_map writes (and load_map_on_start reads); absolute paths and '..' are refused unless allow_any_map_path")
     load_map_on_start: bool = _p(False, "load map_path at start when it exists", None, True)
     save_map_on_shutdown: bool = _p(False, "write map_path when the node shuts down")
     rerun: str = _p("", "Rerun sink: '' (off), 'save:<file.rrd>', 'spawn' or 'serve' (127.0.0.1)", None, True)
@@ -90,7 +98,7 @@ class MapperConfig:
             max_future_s=self.max_future_s, pose_tolerance_s=self.pose_tolerance_s, pose_wait_s=self.pose_wait_s,
             pose_buffer_s=self.pose_buffer_s, sync_slop_s=self.sync_slop_s, time_jump_back_s=self.time_jump_back_s,
             keyframe_min_translation_m=self.keyframe_min_translation_m, keyframe_min_rotation_deg=self.keyframe_min_rotation_deg,
-            needs_depth=needs_depth,
+            needs_depth=needs_depth, max_buffer_bytes=self.max_buffer_bytes,
         )  # fmt: skip
 
 

@@ -36,7 +36,8 @@ Outcomes, in the order they are checked for each pending image:
 A ready frame whose stamp is more than ``time_jump_back_s`` before the last mapped one carries
 ``reset_map=True`` (a looped bag); a pose that far back clears the pose buffer. The caller maps
 the frame and then calls :meth:`FrameSync.mapped` (rate limit, keyframes and jumps refer to it).
-Images beyond ``queue_size`` are ``dropped_queue_full`` (oldest first).
+Images beyond ``queue_size`` or ``max_buffer_bytes`` are ``dropped_queue_full`` (oldest first);
+buffered depth images are bounded by ``side_buffer`` and ``max_buffer_bytes`` too.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from tgsformer_core.runtime.bounded_queue import BoundedQueue
 from tgsformer_core.runtime.pose_buffer import Interpolate, Lookup, PoseBuffer, nearest_within
 
 
@@ -122,6 +124,9 @@ class FrameSyncConfig:
     """The model's depth prior is the sensor: an image without depth cannot be mapped."""
     side_buffer: int = 32
     """Depth images and camera_infos kept for matching."""
+    max_buffer_bytes: int = 256 * 2**20
+    """Byte bound of the pending images and, separately, of the buffered depth images (sizes
+    given to ``add_image`` / ``add_depth``); the oldest go first, as with the count bounds."""
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -132,6 +137,8 @@ class FrameSyncConfig:
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
         if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
             raise ValueError(f"queue_size: expected an integer >= 1, got {self.queue_size!r}")
+        if isinstance(self.max_buffer_bytes, bool) or not (isinstance(self.max_buffer_bytes, int) and self.max_buffer_bytes >= 1):
+            raise ValueError(f"max_buffer_bytes: expected an integer >= 1, got {self.max_buffer_bytes!r}")
 
 
 def _ns(seconds: float) -> int:
@@ -177,6 +184,7 @@ class _Pending:
     received_steady_ns: int
     first_try_steady_ns: int | None = None
     retried: bool = False
+    nbytes: int = 0
 
 
 @dataclass
@@ -218,8 +226,8 @@ class FrameSync:
     def __init__(self, config: FrameSyncConfig, *, interpolate: Interpolate) -> None:
         self._lock = threading.Lock()
         self.config = config
-        self._images: collections.deque[_Pending] = collections.deque()
-        self._depths: collections.deque[_Depth] = collections.deque(maxlen=config.side_buffer)
+        self._images: BoundedQueue[_Pending] = BoundedQueue(config.queue_size, config.max_buffer_bytes)
+        self._depths: BoundedQueue[_Depth] = BoundedQueue(config.side_buffer, config.max_buffer_bytes)
         self._infos: collections.deque[_Info] = collections.deque(maxlen=config.side_buffer)
         self.poses = PoseBuffer(_ns(config.pose_buffer_s), _ns(config.pose_tolerance_s), interpolate=interpolate)
         self._last: _Mapped | None = None
@@ -231,6 +239,8 @@ class FrameSync:
         """Apply a new policy (run-time parameter change); pending inputs are kept."""
         with self._lock:
             self.config = config
+            self._images.resize(config.queue_size, config.max_buffer_bytes)
+            self._depths.resize(config.side_buffer, config.max_buffer_bytes)
             self.poses.tolerance_ns = _ns(config.pose_tolerance_s)
             self.poses.max_age_ns = _ns(config.pose_buffer_s)
 
@@ -241,20 +251,26 @@ class FrameSync:
 
     # ------------------------------------------------------------------ inputs
 
-    def add_image(self, stamp_ns: int, payload: Any, hw: tuple[int, int], steady_ns: int) -> list[Decision]:
-        """Queue an image (``hw`` = its height, width); returns the images dropped for room."""
+    def add_image(self, stamp_ns: int, payload: Any, hw: tuple[int, int], steady_ns: int, nbytes: int = 0) -> list[Decision]:
+        """Queue an image (``hw`` = its height, width; ``nbytes`` = its size, for the byte
+        bound); returns the images dropped for room (oldest first)."""
         out = []
         with self._lock:
-            self._images.append(_Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns)))
-            while len(self._images) > self.config.queue_size:
-                old = self._images.popleft()
-                out.append(Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, f"input queue full ({self.config.queue_size}): the worker is slower than the images arrive; the oldest is dropped"))
+            item = _Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns), nbytes=int(nbytes))
+            for old in self._images.append(item, item.nbytes):
+                out.append(Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, f"input queue full ({self.config.queue_size} images, max_buffer_bytes={self.config.max_buffer_bytes}): the worker is slower than the images arrive; the oldest is dropped"))
             self.max_queue_seen = max(self.max_queue_seen, len(self._images))
         return out
 
-    def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int]) -> None:
+    def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int], nbytes: int = 0) -> None:
+        """Buffer a depth image (``nbytes`` = its size, for the byte bound; oldest evicted)."""
         with self._lock:
-            self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1]))))
+            self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1]))), int(nbytes))
+
+    @property
+    def buffered_bytes(self) -> int:
+        """Bytes held by pending images and buffered depth images (as given to ``add_*``)."""
+        return self._images.nbytes + self._depths.nbytes
 
     def add_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int]) -> None:
         with self._lock:
@@ -313,14 +329,14 @@ class FrameSync:
         out: list[Decision] = []
         verdicts = [(item, self._evaluate(item, now_ns, steady_ns, final)) for item in self._images]
         ready_at = max((i for i, (_, d) in enumerate(verdicts) if d.kind is Kind.READY), default=None)
-        keep: collections.deque[_Pending] = collections.deque()
+        keep: BoundedQueue[_Pending] = BoundedQueue(self._images.max_items, self._images.max_bytes)
         for i, (item, d) in enumerate(verdicts):
             if ready_at is not None and i < ready_at and d.kind in (Kind.READY, Kind.RETRY):
                 out.append(Decision(Kind.SKIP, item.stamp_ns, Reason.SUPERSEDED, "a newer frame was ready: the worker is slower than the camera, so the newest frame is mapped and older ones are skipped"))
             elif d.kind is Kind.RETRY:
                 if d.reason is not None:
                     out.append(d)
-                keep.append(item)
+                keep.append(item, item.nbytes)
             elif i != ready_at:
                 out.append(d)
         self._images = keep

@@ -139,6 +139,13 @@ class MappingPipeline:
     def needs_depth(self) -> bool:
         return self.cfg.depth_prior.source == "sensor"
 
+    def valid_depth_fraction(self, depth_m: np.ndarray) -> float:
+        """Share of ``depth_m: [H, W]`` (metres) pixels with a return the lifter can use
+        (finite, in ``[lifter.min_depth_m, lifter.max_depth_m]``)."""
+        from tgsformer_core.runtime.pose_gate import valid_depth_fraction
+
+        return valid_depth_fraction(depth_m, self.cfg.lifter.min_depth_m, self.cfg.lifter.max_depth_m)
+
     def reset(self) -> None:
         self.memory.reset()
         self.frames_processed = 0
