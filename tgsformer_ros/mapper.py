@@ -36,19 +36,10 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformS
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -56,10 +47,7 @@ from visualization_msgs.msg import MarkerArray
 from msg_conversions.camera_info import intrinsics_from_msg
 from msg_conversions.errors import ConversionError
 from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, rgb_from_msg
-from msg_conversions.markers import (
-    marker_array_from_gaussians,
-    marker_array_from_occupancy,
-)
+from msg_conversions.markers import marker_array_from_gaussians, marker_array_from_occupancy
 from msg_conversions.pointcloud import msg_from_occupancy
 from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
 from msg_conversions.stamps import stamp_from_ns, stamp_ns_from_msg
@@ -67,12 +55,7 @@ from tgsformer_core.runtime.frame_sync import FrameSync, Kind, Reason, SyncedFra
 from tgsformer_core.runtime.pose_gate import PoseGate, PoseVerdict
 
 from .diagnostics import Health, ProblemLog, diagnostic_array
-from .map_paths import (
-    MapPathError,
-    check_map_name,
-    resolve_map_file,
-    startup_map_location,
-)
+from .map_paths import MapPathError, check_map_name, resolve_map_file, startup_map_location
 from .map_store import MapStore
 from .params import MapperConfig, check_value, coerce, descriptor_for, is_float_field
 from .worker import Worker
