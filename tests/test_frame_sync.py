@@ -168,10 +168,23 @@ def test_camera_info_missing_or_of_another_size():
 
 def test_queue_bound_drops_the_oldest():
     sync = make(queue_size=2)
-    assert feed(sync, T0) == [] and feed(sync, T0 + MS) == []
+    assert feed(sync, T0, T=pose()) == [] and feed(sync, T0 + MS) == []
     out = feed(sync, T0 + 2 * MS)
-    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0
+    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0  # policy all: a loss
     assert len(sync) == 2 and sync.max_queue_seen == 2
+
+
+def test_queue_bound_with_policy_newest_names_why_the_oldest_left():
+    sync = make(policy="newest", queue_size=1)
+    feed(sync, T0, T=pose())  # complete: a newer frame supersedes it
+    out = feed(sync, T0 + 100 * MS)
+    assert kinds(out) == [(Kind.SKIP, Reason.SUPERSEDED)] and out[0].stamp_ns == T0
+    out = feed(sync, T0 + 200 * MS)  # the one before still waits for its pose: a real loss
+    assert kinds(out) == [(Kind.DROP, Reason.QUEUE_FULL)] and out[0].stamp_ns == T0 + 100 * MS
+    out = feed(sync, T0 + 300 * MS, T=pose(), info_hw=(240, 320))
+    assert kinds(out) == [(Kind.SKIP, Reason.SUPERSEDED)]  # T0+200 ms got its pose meanwhile
+    out = feed(sync, T0 + 400 * MS, info=False)
+    assert kinds(out) == [(Kind.DROP, Reason.SIZE_MISMATCH)]  # it could never have been mapped
 
 
 def test_policy_all_maps_in_order_and_the_waiting_head_blocks():
@@ -263,3 +276,26 @@ def test_reason_names_are_unique_and_classified():
     assert len(values) == len(set(values))
     assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT}
     assert {r for r in Reason if r.is_skip} == {Reason.RATE, Reason.SUPERSEDED, Reason.KEYFRAME}
+
+
+def test_tgsformer_run_decides_with_the_same_policy_and_names(tmp_path):
+    """``tgsformer run`` goes through FrameSync: a rate limit skips frames under the node's name."""
+    import torch
+
+    from bags.convert import convert_sequence
+    from bags.run import offline_sync_config, run_bag
+    from tgsformer_core.data.synthetic import generate_dataset
+    from tgsformer_core.models.config import load_preset
+    from tgsformer_core.models.tgsformer import TGSFormer
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+    generate_dataset(tmp_path / "d", 0, 1, frames_per_scene=3, image_hw=(120, 160), seed=5, workers=1, progress=False)
+    pkl = sorted((tmp_path / "d" / "scene_occ" / "global_occ_package").glob("*.pkl"))[0]
+    convert_sequence(pkl, tmp_path / "bag", fps=5.0, progress=False)
+    torch.manual_seed(0)
+    pipeline = MappingPipeline(TGSFormer(load_preset("tiny")).eval())
+    cfg = offline_sync_config(needs_depth=True)
+    assert cfg.policy == "all" and cfg.max_rate_hz == 0
+    cfg.max_rate_hz = 1.0  # 5 fps bag: the 2nd and 3rd frame are within 1 s of the first
+    rep = run_bag(tmp_path / "bag", pipeline=pipeline, progress=False, sync_config=cfg)
+    assert rep.frames == 1 and rep.skipped == {Reason.RATE.value: 2}
