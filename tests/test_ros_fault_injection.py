@@ -20,12 +20,12 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _ros_fixtures import spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -55,31 +55,8 @@ def room(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("fault_injector", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    t = threading.Thread(target=ex.spin, daemon=True)
-    t.start()
-    yield node
-    ex.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=ctx)
-
-
-def wait_for(pred, timeout: float, proc=None, what: str = "") -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the mapper exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    return False
+    with spun_node("fault_injector") as (node, _):
+        yield node
 
 
 class Mapper:

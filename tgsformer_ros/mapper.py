@@ -221,7 +221,8 @@ class MapperNode(Node):
     # ------------------------------------------------------------------ 3. subscriptions: validate + queue
 
     def _oversize(self, kind: str, msg: Image) -> bool:
-        """Drop (count + log) a message over ``max_image_bytes`` before anything copies it."""
+        """Drop (count + log) a message over ``max_image_bytes`` before it is converted or queued
+        (rclpy has deserialised it already: a bound on what the node keeps, not on what it receives)."""
         n = max(len(msg.data), msg.step * msg.height)
         if n <= self.cfg.max_image_bytes:
             return False
@@ -414,6 +415,7 @@ class MapperNode(Node):
             with self._model_lock:
                 self.pipeline.reset()
                 self.pose_gate.reset()
+                self.sync.forget_mapped()  # a frame the gates reject below must not reset again
             self._warn(Reason.TIME_JUMP.value, f"time went backwards (a looped bag?): stamp {fr.stamp_ns} is more than time_jump_back_s={self.cfg.time_jump_back_s} before the last mapped frame: the map was reset")
         if not self._plausible(fr, depth):
             return
