@@ -192,9 +192,10 @@ def test_worker_survives_a_bad_encoding_and_a_frame_that_throws(harness, mapper)
     h.pose(now + 50_000_000, x=1e9)  # is interpolated to 5e8 m (the model or the map fails)
     h.frame(now, pose=False)
     assert wait_for(lambda: h.get("bad_image_encoding") >= 1, 30, proc, "bad_image_encoding"), h.values
-    assert wait_for(lambda: h.get("frames_processed") + h.get("frame_errors") > before, 60, proc, "the far frame"), h.values
-    # the far frame, or the next ~/map (a global grid over 5e8 m), throws: counted, not fatal
-    assert wait_for(lambda: h.get("frame_errors") + h.get("publish_errors") >= 1, 30, proc, "the failure to be counted"), h.values
+    assert wait_for(lambda: h.get("frames_processed") + h.get("frame_errors") + h.get("dropped_pose_out_of_range") > before, 60, proc, "the far frame"), h.values
+    # the far frame is refused by the pose gate (dropped_pose_out_of_range); without the gate it,
+    # or the next ~/map (a global grid over 5e8 m), throws: counted either way, not fatal
+    assert wait_for(lambda: h.get("frame_errors") + h.get("publish_errors") + h.get("dropped_pose_out_of_range") >= 1, 30, proc, "the failure to be counted"), h.values
     mid = h.get("frames_processed")
     h.good_frames(3)
     assert wait_for(lambda: h.get("frames_processed") >= mid + 1, 60, proc, "good frames after the faults"), (h.values, log_path.read_text())
