@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 import pytest
-from _ros_helpers import call, spinning_node, wait_for
+from _ros_fixtures import call, spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -100,7 +100,7 @@ class Listener:
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    with spinning_node("scale_tester") as (node, _):
+    with spun_node("scale_tester") as (node, _):
         yield node
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _ros_helpers import call, spinning_node, wait_for
+from _ros_fixtures import call, spun_node, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -74,7 +74,7 @@ def mapper(scene, domain):
 
 @pytest.fixture(scope="module")
 def ros(domain):
-    with spinning_node("e2e_tester") as (node, ctx):
+    with spun_node("e2e_tester") as (node, ctx):
         yield node, ctx
 
 

@@ -40,6 +40,7 @@ import torch
 from torch import Tensor
 
 from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.errors import ConfigError
 from tgsformer_core.geometry.cavf import pack_keys, unpack_keys
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
@@ -106,14 +107,14 @@ class BlockMap:
     ) -> None:
         v = float(voxel_size_m)
         if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"voxel_size_m: expected a finite number > 0, got {voxel_size_m!r}")
+            raise ConfigError(f"voxel_size_m: expected a finite number > 0, got {voxel_size_m!r}")
         if isinstance(block_voxels, bool) or not isinstance(block_voxels, int) or not 1 <= block_voxels <= 32:
-            raise ValueError(f"block_voxels: expected an int in [1, 32], got {block_voxels!r}")
+            raise ConfigError(f"block_voxels: expected an int in [1, 32], got {block_voxels!r}")
         if isinstance(tile_blocks, bool) or not isinstance(tile_blocks, int) or tile_blocks < 1:
-            raise ValueError(f"tile_blocks: expected an int >= 1, got {tile_blocks!r}")
+            raise ConfigError(f"tile_blocks: expected an int >= 1, got {tile_blocks!r}")
         r = float(radius_sigma)
         if not (math.isfinite(r) and r > 0):
-            raise ValueError(f"radius_sigma: expected a finite number > 0, got {radius_sigma!r}")
+            raise ConfigError(f"radius_sigma: expected a finite number > 0, got {radius_sigma!r}")
         self.voxel_size_m = v
         self.block_voxels = block_voxels
         self.radius_sigma = r

@@ -18,8 +18,9 @@ import torch
 from torch import Tensor
 
 from tgsformer_core.classes import IGNORE_INDEX
-from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
 
 LOCAL_DIMS = (60, 60, 36)
 """Occ-ScanNet's local box: 4.8 x 4.8 x 2.88 m at 0.08 m."""
@@ -194,7 +195,7 @@ class MappingPipeline:
 
         H, W = self.image_hw
         if rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise ValueError(f"rgb: expected [H, W, 3] uint8, got shape {rgb.shape}")
+            raise InputError(f"rgb: expected [H, W, 3] uint8, got shape {rgb.shape}")
         # the same resizing as the dataset loaders, so the node sees what the model was trained on
         img = resize_rgb(rgb, (H, W))[None]
         Ks = scale_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64)), rgb.shape[:2], (H, W))
@@ -203,7 +204,7 @@ class MappingPipeline:
             d = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
             depth = resize_depth_nearest(d, (H, W))[None]
         elif self.needs_depth:
-            raise ValueError("depth_m: the model's depth prior is 'sensor' and needs a depth image")
+            raise InputError("depth_m: the model's depth prior is 'sensor' and needs a depth image")
         return Frame(
             image=img.to(self.device),
             K=Ks.float()[None].to(self.device),
@@ -300,7 +301,7 @@ class MappingPipeline:
         more, so the fourth element (formerly that grid) is always ``None``.
         """
         if abs(voxel_size_m - self.block_map.voxel_size_m) > 1e-12:
-            raise ValueError(f"voxel_size_m: the global map is kept at {self.block_map.voxel_size_m} m, got {voxel_size_m}")
+            raise InputError(f"voxel_size_m: the global map is kept at {self.block_map.voxel_size_m} m, got {voxel_size_m}")
         self.map_apply(self.map_prepare())
         c, lab, conf = self.block_map.occupied(self.min_confidence)
         return c, lab, conf, None
@@ -371,7 +372,7 @@ class MappingPipeline:
 
         loaded = GaussianMemory.load(path, device=self.device)
         if loaded.feature_dim != self.memory.feature_dim:
-            raise ValueError(f"map {path}: feature_dim {loaded.feature_dim}, model expects {self.memory.feature_dim}")
+            raise InputError(f"map {path}: feature_dim {loaded.feature_dim}, model expects {self.memory.feature_dim}")
         if self.spill is None and (SpillStore.spill_dir_of(path) / "manifest.json").exists():
             from tgsformer_core.mapping.spill import SpillConfig
 
