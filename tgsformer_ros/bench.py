@@ -12,6 +12,7 @@ BENCHMARKS = {
     "model": "bench_model.py",
     "node": "bench_node.py",
     "visualize": "bench_visualize.py",
+    "scale": "bench_scale.py",
 }
 ROOT = Path(__file__).resolve().parents[1] / "benchmarks"
 
