@@ -6,8 +6,10 @@ registered to ``image``; needed by the ``tiny`` preset), ``camera_info`` (of ``i
 camera optical frame -> ``map_frame``).
 
 Outputs (all in ``map_frame``, stamped with the input stamp): ``~/occupancy`` (PointCloud2, the
-frame's local grid, occupied voxels), ``~/map`` and ``~/map_markers`` (latched: reliable +
-transient_local, every ``map_publish_period_s``), ``~/gaussians`` (optional), diagnostics.
+frame's local grid, occupied voxels), ``~/map``, ``~/map_updates`` and ``~/map_markers``
+(latched: reliable + transient_local, every ``map_publish_period_s``, built and published by
+:class:`~tgsformer_ros.map_publisher.MapPublisher` on its own thread), ``~/gaussians``
+(optional), diagnostics.
 Services: ``~/reset`` and ``~/save_map`` (std_srvs/Trigger).
 
 Structure (as isaac_ros_nvblox's node): subscription callbacks only validate cheaply and queue
