@@ -44,11 +44,15 @@ from tgsformer_core.errors import ConfigError
 from tgsformer_core.geometry.cavf import pack_keys, unpack_keys
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
-from tgsformer_core.geometry.splat import DEFAULT_MAX_PAIRS_PER_CHUNK, splat_to_grid
+from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.mapping.memory import MemoryChanges
 
 GaussianSource = Callable[[Sequence[float], Sequence[float]], GaussianSet]
 """``source(lo_m, hi_m)``: every primitive whose mean lies in the closed world box (metres)."""
+
+MAX_PAIRS_PER_CHUNK = 2**20
+"""(Gaussian, voxel) pairs splatted at once by the block map: ~100 MiB of temporaries at most
+(``splat_to_grid``'s default of 2^22 cost ~400 MiB of RSS in the scale benchmark)."""
 
 _SLACK_VOXELS = 1.0
 """Dirty ranges are widened by this many voxels against float rounding (cheap and safe)."""
@@ -103,7 +107,7 @@ class BlockMap:
         block_voxels: int = 16,
         radius_sigma: float = 3.0,
         tile_blocks: int = 4,
-        max_pairs_per_chunk: int = DEFAULT_MAX_PAIRS_PER_CHUNK,
+        max_pairs_per_chunk: int = MAX_PAIRS_PER_CHUNK,
     ) -> None:
         v = float(voxel_size_m)
         if not (math.isfinite(v) and v > 0):
