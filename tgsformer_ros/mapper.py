@@ -8,9 +8,11 @@ is not ``map_frame`` or its child frame is not the camera; ``pose_source: tf`` l
 ``map_frame <- camera_frame`` in ``/tf`` + ``/tf_static`` (:mod:`tgsformer_ros.tf_buffer`).
 
 Outputs (all in ``map_frame``, stamped with the input stamp): ``~/occupancy`` (PointCloud2, the
-frame's local grid, occupied voxels), ``~/map``, ``~/map_markers`` and ``~/projected_map``
-(nav_msgs/OccupancyGrid for Nav2; latched: reliable + transient_local, every
-``map_publish_period_s``), ``~/projected_map_updates``, ``~/gaussians`` (optional), diagnostics.
+frame's local grid, occupied voxels), ``~/map``, ``~/map_updates`` and ``~/map_markers``
+(latched: reliable + transient_local, every ``map_publish_period_s``, built and published by
+:class:`~tgsformer_ros.map_publisher.MapPublisher` on its own thread), ``~/projected_map``
+(nav_msgs/OccupancyGrid for Nav2, latched, published by the same thread) and
+``~/projected_map_updates``, ``~/gaussians`` (optional), diagnostics.
 
 ``main`` points Fast DDS at ``config/fastdds_large_data.xml`` before ``rclpy.init`` (large
 best-effort images are otherwise lost in shared memory; :mod:`tgsformer_ros.dds`) and spins a

@@ -40,14 +40,19 @@ import torch
 from torch import Tensor
 
 from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.errors import ConfigError
 from tgsformer_core.geometry.cavf import pack_keys, unpack_keys
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
-from tgsformer_core.geometry.splat import DEFAULT_MAX_PAIRS_PER_CHUNK, splat_to_grid
+from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.mapping.memory import MemoryChanges
 
 GaussianSource = Callable[[Sequence[float], Sequence[float]], GaussianSet]
 """``source(lo_m, hi_m)``: every primitive whose mean lies in the closed world box (metres)."""
+
+MAX_PAIRS_PER_CHUNK = 2**20
+"""(Gaussian, voxel) pairs splatted at once by the block map: ~100 MiB of temporaries at most
+(``splat_to_grid``'s default of 2^22 cost ~400 MiB of RSS in the scale benchmark)."""
 
 _SLACK_VOXELS = 1.0
 """Dirty ranges are widened by this many voxels against float rounding (cheap and safe)."""
@@ -102,18 +107,18 @@ class BlockMap:
         block_voxels: int = 16,
         radius_sigma: float = 3.0,
         tile_blocks: int = 4,
-        max_pairs_per_chunk: int = DEFAULT_MAX_PAIRS_PER_CHUNK,
+        max_pairs_per_chunk: int = MAX_PAIRS_PER_CHUNK,
     ) -> None:
         v = float(voxel_size_m)
         if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"voxel_size_m: expected a finite number > 0, got {voxel_size_m!r}")
+            raise ConfigError(f"voxel_size_m: expected a finite number > 0, got {voxel_size_m!r}")
         if isinstance(block_voxels, bool) or not isinstance(block_voxels, int) or not 1 <= block_voxels <= 32:
-            raise ValueError(f"block_voxels: expected an int in [1, 32], got {block_voxels!r}")
+            raise ConfigError(f"block_voxels: expected an int in [1, 32], got {block_voxels!r}")
         if isinstance(tile_blocks, bool) or not isinstance(tile_blocks, int) or tile_blocks < 1:
-            raise ValueError(f"tile_blocks: expected an int >= 1, got {tile_blocks!r}")
+            raise ConfigError(f"tile_blocks: expected an int >= 1, got {tile_blocks!r}")
         r = float(radius_sigma)
         if not (math.isfinite(r) and r > 0):
-            raise ValueError(f"radius_sigma: expected a finite number > 0, got {radius_sigma!r}")
+            raise ConfigError(f"radius_sigma: expected a finite number > 0, got {radius_sigma!r}")
         self.voxel_size_m = v
         self.block_voxels = block_voxels
         self.radius_sigma = r

@@ -580,7 +580,7 @@ class GaussianMemory:
         """
         slots = torch.as_tensor(slots, dtype=torch.int64, device=self.device)
         if slots.numel() and (bool((slots >= self._high).any()) or not bool(self._alive[slots].all()) or torch.unique(slots).numel() != slots.numel()):
-            raise ValueError("slots: expected unique live slots (from slots_in_box)")
+            raise InputError("slots: expected unique live slots (from slots_in_box)")
         gs = self._gather(slots)
         keys = unpack_keys(self._keys[slots])
         self._remove(slots, record=record)

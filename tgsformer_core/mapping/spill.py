@@ -37,6 +37,7 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 from torch import Tensor
 
+from tgsformer_core.errors import ConfigError, MapFileError
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.mapping.memory import GaussianMemory, MemoryChanges
 
@@ -46,7 +47,7 @@ MANIFEST = "manifest.json"
 _NAMES = ("means", "scales", "rotations", "opacities", "sem_logits")
 
 
-class SpillError(ValueError):
+class SpillError(MapFileError):
     """A shard or spill directory that cannot be read / does not match the memory."""
 
 
@@ -76,19 +77,19 @@ class SpillConfig:
 
     def validate(self) -> None:
         if isinstance(self.max_primitives, bool) or not isinstance(self.max_primitives, int) or self.max_primitives < 0:
-            raise ValueError(f"max_primitives: expected an int >= 0, got {self.max_primitives!r}")
+            raise ConfigError(f"max_primitives: expected an int >= 0, got {self.max_primitives!r}")
         for name in ("max_memory_mb", "clearing_radius_m"):
             v = getattr(self, name)
             if not (math.isfinite(float(v)) and float(v) >= 0):
-                raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
+                raise ConfigError(f"{name}: expected a finite number >= 0, got {v!r}")
         if self.mode not in ("spill", "forget"):
-            raise ValueError(f"mode: expected 'spill' or 'forget', got {self.mode!r}")
+            raise ConfigError(f"mode: expected 'spill' or 'forget', got {self.mode!r}")
         if not 0 < float(self.low_water) <= 1:
-            raise ValueError(f"low_water: expected in (0, 1], got {self.low_water!r}")
+            raise ConfigError(f"low_water: expected in (0, 1], got {self.low_water!r}")
         if isinstance(self.cells_per_region, bool) or not isinstance(self.cells_per_region, int) or self.cells_per_region < 1:
-            raise ValueError(f"cells_per_region: expected an int >= 1, got {self.cells_per_region!r}")
+            raise ConfigError(f"cells_per_region: expected an int >= 1, got {self.cells_per_region!r}")
         if not (float(self.page_in_radius_m) > 0 and float(self.keep_radius_m) >= float(self.page_in_radius_m)):
-            raise ValueError(f"page_in_radius_m / keep_radius_m: expected 0 < page_in <= keep, got {self.page_in_radius_m!r}, {self.keep_radius_m!r}")
+            raise ConfigError(f"page_in_radius_m / keep_radius_m: expected 0 < page_in <= keep, got {self.page_in_radius_m!r}, {self.keep_radius_m!r}")
 
     @property
     def bounded(self) -> bool:
