@@ -255,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a Rerun file of the run")
     p.add_argument("--save-map", default=None, metavar="FILE.safetensors", help="write the final Gaussian memory")
     p.add_argument("--json", default=None, help="write the summary as JSON here")
+    p.add_argument("--threads", type=int, default=0, help="torch / OpenMP threads (0 = OMP_NUM_THREADS, else 1: fastest beside a busy process; see README)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     return p
 
@@ -262,7 +263,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from tgsformer_core.evaluation.metrics import format_table
 
+    from tgsformer_core.runtime.threads import configure_threads, prepare_openmp, thread_settings
+
+    prepare_openmp()  # before torch is imported: idle OpenMP threads sleep instead of spinning
     args = build_parser().parse_args(argv)
+    try:
+        configure_threads(args.threads)
+    except ValueError as e:
+        print(f"tgsformer run: {e}", file=sys.stderr)
+        return 2
     viz = None
     if args.rerun:
         from tgsformer_core.viz import RerunVisualizer
@@ -285,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.save_map:
         pipeline.save_map(args.save_map)
     summary = report.summary()
+    summary.update(thread_settings())
     if report.metrics is not None:
         print(format_table(report.metrics, "embodied protocol (final map)"))
     print(json.dumps(summary, indent=2))

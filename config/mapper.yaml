@@ -8,6 +8,8 @@ mapper:
     checkpoint: ''
     # torch device for the model (cpu, cuda, cuda:1)  (read-only: restart to change)
     device: cpu
+    # torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)  (read-only: restart to change)
+    threads: 0
     # frame of every output and of the input poses  (read-only: restart to change)
     map_frame: map
     # message type on the pose topic  (read-only: restart to change)

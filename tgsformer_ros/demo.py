@@ -47,8 +47,8 @@ def make_demo_bag(out: Path, seed: int = 2026, frames: int = 30, fps: float = 3.
     return bag, pkls[0]
 
 
-def mapper_command(rrd: Path, map_path: Path, checkpoint: str | None, extra: list[str] | None = None) -> list[str]:
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", f"rerun:=save:{rrd}", "-p", f"map_path:={map_path}", "-p", "queue_size:=8"]
+def mapper_command(rrd: Path, map_path: Path, checkpoint: str | None, extra: list[str] | None = None, threads: int = 0) -> list[str]:
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", f"rerun:=save:{rrd}", "-p", f"map_path:={map_path}", "-p", "queue_size:=8", "-p", f"threads:={int(threads)}"]
     if checkpoint:
         cmd += ["-p", f"checkpoint:={checkpoint}"]
     for name, topic in REMAPS.items():
@@ -103,7 +103,7 @@ def score_saved_map(map_path: Path, global_pkl: Path) -> dict[str, Any]:
     return {"metrics": metrics.compute(), "memory_primitives": len(mem), "memory_bytes": mem.nbytes()}
 
 
-def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames: int = 30, fps: float = 3.0, timeout_s: float = 240.0, progress: bool = True) -> dict[str, Any]:
+def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames: int = 30, fps: float = 3.0, timeout_s: float = 240.0, progress: bool = True, threads: int = 0) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -123,7 +123,7 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     print("[2/5] starting the mapper node (shipped tiny model) ...", flush=True)
     log_file = (out / "mapper.log").open("w")
-    proc = subprocess.Popen(mapper_command(rrd, map_path, checkpoint), env=env, stdout=log_file, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(mapper_command(rrd, map_path, checkpoint, threads=threads), env=env, stdout=log_file, stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node("tgsformer_demo")
     watcher = _Watcher(node)
@@ -230,10 +230,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fps", type=float, default=3.0, help="sensor rate written into the bag")
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped tiny model)")
+    p.add_argument("--threads", type=int, default=0, help="the mapper's torch / OpenMP threads (its 'threads' parameter; 0 = OMP_NUM_THREADS, else 1)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
+    if args.threads < 0:
+        p.error(f"--threads: expected an int >= 0, got {args.threads}")
     try:
-        run_demo(Path(args.out), rate=args.rate, checkpoint=args.checkpoint, frames=args.frames, fps=args.fps, progress=args.progress)
+        run_demo(Path(args.out), rate=args.rate, checkpoint=args.checkpoint, frames=args.frames, fps=args.fps, progress=args.progress, threads=args.threads)
     except RuntimeError as e:
         print(str(e), file=sys.stderr)
         return 1

@@ -84,6 +84,9 @@ class MapperNode(Node):
 
         if pipeline is None:
             from tgsformer_core.runtime.pipeline import MappingPipeline
+            from tgsformer_core.runtime.threads import configure_threads
+
+            configure_threads(self.cfg.threads)
 
             pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
         self.pipeline = pipeline
@@ -520,6 +523,9 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run tgsformer_ros mapper`` and ``python -m tgsformer_ros.mapper``."""
     from rclpy.executors import ExternalShutdownException
 
+    from tgsformer_core.runtime.threads import prepare_openmp
+
+    prepare_openmp()  # before torch is imported: idle OpenMP threads sleep instead of spinning
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:

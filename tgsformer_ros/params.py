@@ -47,6 +47,7 @@ class MapperConfig:
     preset: str = _p("tiny", "model preset used when no checkpoint is given (tiny | paper)", _choice(("tiny", "paper")), True)
     checkpoint: str = _p("", "model checkpoint folder or .safetensors; empty = the tiny model shipped in the package", None, True)
     device: str = _p("cpu", "torch device for the model (cpu, cuda, cuda:1)", None, True)
+    threads: int = _p(0, "torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)", _int_at_least(0), True)
     map_frame: str = _p("map", "frame of every output and of the input poses", None, True)
     pose_type: str = _p("PoseStamped", "message type on the pose topic", _choice(POSE_TYPES), True)
     sensor_qos: str = _p("sensor_data", "QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable", _choice(QOS_CHOICES), True)

@@ -12,8 +12,10 @@ Quaternions are ``(w, x, y, z)`` everywhere in the core (ROS's ``x, y, z, w`` is
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from dataclasses import dataclass, fields
-from typing import Iterable, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -91,7 +93,7 @@ def inverse_covariance(scales: Tensor, rotations: Tensor) -> Tensor:
     return RSi @ RSi.transpose(-1, -2)
 
 
-def _check(name: str, t: object, shape: tuple, n: int | None) -> None:
+def _check(name: str, t: object, shape: tuple, n: int | None, values: bool = True) -> None:
     if not isinstance(t, Tensor):
         raise ValueError(f"GaussianSet.{name}: expected a torch.Tensor, got {type(t).__name__}")
     if not t.is_floating_point():
@@ -101,8 +103,31 @@ def _check(name: str, t: object, shape: tuple, n: int | None) -> None:
         raise ValueError(f"GaussianSet.{name}: expected shape {want}, got {list(t.shape)}")
     if n is not None and t.shape[0] != n:
         raise ValueError(f"GaussianSet.{name}: expected {n} rows like means, got {t.shape[0]}")
-    if t.numel() and not bool(torch.isfinite(t).all()):
+    if values and t.numel() and not bool(torch.isfinite(t).all()):
         raise ValueError(f"GaussianSet.{name}: contains NaN or Inf")
+
+
+_value_checks = threading.local()
+
+
+@contextlib.contextmanager
+def value_checks_deferred() -> Iterator[None]:
+    """Within this block (in this thread only), constructing a :class:`GaussianSet` checks types,
+    shapes, dtypes and devices but not the values (finite, ``scales > 0``, unit quaternions,
+    opacities in ``[0, 1]``): those checks cost a few full passes over every tensor, ~20 times per
+    embodied step. The caller takes over: it calls :meth:`GaussianSet.validate` on what leaves
+    the block (``TGSFormer.step`` does on the set it writes to the memory)."""
+    prev = getattr(_value_checks, "deferred", False)
+    _value_checks.deferred = True
+    try:
+        yield
+    finally:
+        _value_checks.deferred = prev
+
+
+def value_checks_are_deferred() -> bool:
+    """True inside :func:`value_checks_deferred` in this thread."""
+    return getattr(_value_checks, "deferred", False)
 
 
 @dataclass
@@ -128,14 +153,23 @@ class GaussianSet:
     features: Tensor | None = None
 
     def __post_init__(self) -> None:
-        _check("means", self.means, (None, 3), None)
+        self._run_checks(values=not getattr(_value_checks, "deferred", False))
+
+    def validate(self) -> "GaussianSet":
+        """Run every check of the constructor, values included (also inside
+        :func:`value_checks_deferred`); returns self. Raises ``ValueError`` naming the field."""
+        self._run_checks(values=True)
+        return self
+
+    def _run_checks(self, values: bool) -> None:
+        _check("means", self.means, (None, 3), None, values)
         n = self.means.shape[0]
-        _check("scales", self.scales, (None, 3), n)
-        _check("rotations", self.rotations, (None, 4), n)
-        _check("opacities", self.opacities, (None,), n)
-        _check("sem_logits", self.sem_logits, (None, N_OCCUPIED_CLASSES), n)
+        _check("scales", self.scales, (None, 3), n, values)
+        _check("rotations", self.rotations, (None, 4), n, values)
+        _check("opacities", self.opacities, (None,), n, values)
+        _check("sem_logits", self.sem_logits, (None, N_OCCUPIED_CLASSES), n, values)
         if self.features is not None:
-            _check("features", self.features, (None, None), n)
+            _check("features", self.features, (None, None), n, values)
         for f in fields(self):
             t = getattr(self, f.name)
             if t is None:
@@ -144,7 +178,7 @@ class GaussianSet:
                 raise ValueError(f"GaussianSet.{f.name}: on {t.device}, means on {self.means.device}")
             if t.dtype != self.means.dtype:
                 raise ValueError(f"GaussianSet.{f.name}: dtype {t.dtype}, means have {self.means.dtype}")
-        if n == 0:
+        if n == 0 or not values:
             return
         with torch.no_grad():
             smin = float(self.scales.min())

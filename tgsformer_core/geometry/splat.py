@@ -180,11 +180,17 @@ def _pair_offsets(counts: Tensor) -> tuple[Tensor, Tensor]:
 
 
 class _Accumulators:
-    """Per-target running sums ``log_empty [T] = sum log1p(-a g)`` and ``num [T, C-1] = sum p softmax(c)``."""
+    """Per-target running sums ``log_empty [T] = sum log1p(-a g)`` and ``num [T, C-1] = sum p softmax(c)``.
+
+    ``num`` is kept transposed, ``[C-1, T]``, and filled one class at a time with 1-D
+    ``index_add_``: on CPU that is ~4x faster than one ``scatter_add_`` of ``[Q, C-1]`` rows (and
+    materialises no ``[Q, C-1]`` temporaries), and each voxel still sums its pairs in pair order,
+    so the result is bit-identical to the row-wise scatter.
+    """
 
     def __init__(self, n_targets: int, n_logits: int, like: Tensor) -> None:
         self.log_empty = like.new_zeros(n_targets)
-        self.num = like.new_zeros(n_targets, n_logits)
+        self.num_t = like.new_zeros(n_logits, n_targets)
 
     def add(
         self,
@@ -192,22 +198,24 @@ class _Accumulators:
         m2: Tensor,  # [Q] squared Mahalanobis distance of the pair
         opacity: Tensor,  # [Q] a of the pair's Gaussian
         inv_norm: Tensor,  # [Q] 1 / ((2 pi)^1.5 |Sigma|^0.5) of the pair's Gaussian, 1/m^3
-        probs: Tensor,  # [Q, C-1] softmax(c) of the pair's Gaussian
+        probs_t: Tensor,  # [C-1, K] softmax(c) of the chunk's Gaussians, transposed
+        gauss: Tensor,  # [Q] int64 the pair's Gaussian (column of probs_t)
         radius_sigma: float,
     ) -> None:
         g = torch.exp(-0.5 * m2) * (m2 <= radius_sigma**2)  # eq. 4 kernel, zero outside the radius
         ag = (opacity * g).clamp(max=1.0 - AG_CLAMP_EPS)
         self.log_empty.index_add_(0, target, torch.log1p(-ag))
-        src = (g * inv_norm)[:, None] * probs  # [Q, C-1] p(x | G) softmax(c)
-        # scatter_add_ with a broadcast (stride-0) index: index_add_ would materialise it [Q, C-1]
-        self.num.scatter_add_(0, target[:, None].expand_as(src), src)
+        p = g * inv_norm  # [Q] p(x | G)
+        for c in range(self.num_t.shape[0]):  # p(x | G) softmax(c)_c, one class at a time
+            self.num_t[c].index_add_(0, target, p * probs_t[c].index_select(0, gauss))
 
     def probabilities(self) -> Tensor:
         """``[T, C]``: ``[1 - alpha, alpha * e]`` (``[1, 0, ...]`` where nothing was added)."""
         empty = torch.exp(self.log_empty)[:, None]
-        den = self.num.sum(-1, keepdim=True)  # sum_i p_i (softmax rows sum to 1)
+        num = self.num_t.t()
+        den = num.sum(-1, keepdim=True)  # sum_i p_i (softmax rows sum to 1)
         scale = torch.where(den > 0, (1 - empty) / den.clamp_min(1e-30), torch.zeros_like(den))
-        return torch.cat([empty, self.num * scale], dim=1)
+        return torch.cat([empty, num * scale], dim=1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -329,8 +337,7 @@ def _splat_columns(cols: _Columns, probs: Tensor, voxel_m: float, radius_sigma: 
     t0, base, pzz, opacity, inv_norm = cols.table.index_select(0, col).unbind(1)
     t = voxel_m * kz.to(t0.dtype) + t0  # dz - z_c, metres
     m2 = base + pzz * t * t
-    probs = probs.index_select(0, cols.gauss.index_select(0, col))
-    acc.add(cols.flat0.index_select(0, col) + kz, m2, opacity, inv_norm, probs, radius_sigma)
+    acc.add(cols.flat0.index_select(0, col) + kz, m2, opacity, inv_norm, probs.t().contiguous(), cols.gauss.index_select(0, col), radius_sigma)
 
 
 def splat_to_grid(
@@ -446,7 +453,8 @@ def _splat_point_pairs(
         m2,
         terms.opacities.index_select(0, g_idx),
         terms.inv_norm.index_select(0, g_idx),
-        terms.probs.index_select(0, g_idx),
+        terms.probs.t().contiguous(),
+        g_idx,
         radius_sigma,
     )
 

@@ -13,9 +13,11 @@ One block refines ``N`` Gaussians of one frame in four steps, each residual + La
 2. **deformable image aggregation**: 7 fixed keypoints (centre and ``+- fixed_point_scale``
    scales along each Gaussian axis) plus ``n_learned_points`` learned ones (offsets in units of
    the scales, ``tanh``-bounded), rotated into the world, projected with ``K`` and
-   ``T_cam_world`` onto each of the 4 feature levels, ``grid_sample``d (bilinear, zero padding;
-   points behind the camera read zeros), and combined with softmax weights over levels x points
-   predicted from the embedding, one softmax per channel group.
+   ``T_cam_world`` onto each of the 4 feature levels, sampled bilinearly (``grid_sample``'s
+   ``align_corners=False`` convention, zero padding; points behind the camera read zeros), and
+   combined with softmax weights over levels x points predicted from the embedding, one softmax
+   per channel group (``deformable_sample``; its previous layout is
+   ``_torch_impl.deformable_sample_reference``).
 3. **FFN** ``E -> ffn_ratio E -> E``.
 4. **refinement** of the attributes (``refine.py``).
 
@@ -160,6 +162,35 @@ class SparseSelfEncoding(nn.Module):
         return out[inv]
 
 
+def deformable_sample(
+    feats: list[Tensor],  # per level [1, E, h_l, w_l]
+    grid: Tensor,  # [N, P, 2] normalised (x, y), grid_sample's align_corners=False convention
+    weights: Tensor,  # [N, G, L, P] weight of each level x point, per channel group
+) -> Tensor:  # [N, E]
+    """``out[n, g-th channel group] = sum_{l, p} weights[n, g, l, p] * bilinear(feats_l, grid[n, p])``.
+
+    One ``F.grid_sample`` per level (bilinear, zero padding, ``align_corners=False``) with the
+    points laid out ``[P, N]``, so the sampled ``[E, P, N]`` keeps the long ``N`` axis innermost
+    and the weighting is a broadcast multiply and a sum over the middle ``P`` axis (vectorised
+    over ``N``), not a reduction over an innermost axis of 9. Equals
+    ``_torch_impl.deformable_sample_reference`` (``[E, N, P]`` layout) up to float summation order.
+    """
+    N, G, L, P = weights.shape
+    if len(feats) != L or grid.shape != (N, P, 2):
+        raise ValueError(f"deformable_sample: expected {L} feature levels and grid [{N}, {P}, 2], got {len(feats)} and {list(grid.shape)}")
+    E = feats[0].shape[1]
+    if E % G:
+        raise ValueError(f"weights: expected a number of groups dividing E={E}, got {G}")
+    grid_pn = grid.transpose(0, 1)[None]  # [1, P, N, 2]
+    w = weights.permute(2, 1, 3, 0)[:, :, None]  # [L, G, 1, P, N]
+    agg = None
+    for lvl, f in enumerate(feats):
+        s = F.grid_sample(f, grid_pn.to(f.dtype), mode="bilinear", padding_mode="zeros", align_corners=False)[0]  # [E, P, N]
+        t = (s.to(w.dtype).view(G, E // G, P, N) * w[lvl]).sum(2)  # [G, E/G, N]
+        agg = t if agg is None else agg + t
+    return agg.permute(2, 0, 1).reshape(N, E)
+
+
 class DeformableAggregation(nn.Module):
     """Keypoint sampling of the multi-level image features (GaussianFormer's DeformableFeatureAggregation)."""
 
@@ -201,14 +232,8 @@ class DeformableAggregation(nn.Module):
         uv = uvw[..., :2] / torch.where(front, z, torch.ones_like(z))[..., None]
         grid = torch.stack([(uv[..., 0] + 0.5) / W * 2 - 1, (uv[..., 1] + 0.5) / H * 2 - 1], -1)
         grid = torch.where(front[..., None], grid, torch.full_like(grid, -2.0))  # behind: outside -> 0
-        w = self.weights(x).reshape(N, self.groups, -1).softmax(-1)
-        w = w.reshape(N, self.groups, self.n_levels, self.n_points).permute(2, 1, 0, 3)  # [L, G, N, P]
-        agg = x.new_zeros(self.groups, E // self.groups, N)
-        for lvl, f in enumerate(ctx.feats):  # per level: sample, weight, sum (no [L, E, N, P] stack)
-            s = F.grid_sample(f, grid[None].to(f.dtype), mode="bilinear", padding_mode="zeros", align_corners=False)[0]  # [E, N, P]
-            agg = agg + (s.to(w.dtype).view(self.groups, -1, N, self.n_points) * w[lvl][:, None]).sum(-1)
-        agg = agg.permute(2, 0, 1).reshape(N, E)
-        return self.out(agg)
+        w = self.weights(x).reshape(N, self.groups, -1).softmax(-1).reshape(N, self.groups, self.n_levels, self.n_points)
+        return self.out(deformable_sample(ctx.feats, grid, w))
 
 
 class FFN(nn.Module):

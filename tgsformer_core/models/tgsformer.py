@@ -24,7 +24,7 @@ from tgsformer_core.geometry.cavf import voxel_fusion
 from tgsformer_core.geometry.confidence import primitive_confidence
 from tgsformer_core.models.config import TGSFormerConfig
 from tgsformer_core.mapping.frame import Frame
-from tgsformer_core.geometry.gaussians import GaussianSet
+from tgsformer_core.geometry.gaussians import GaussianSet, value_checks_are_deferred
 from tgsformer_core.geometry.grid import VoxelGrid
 from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.models.depth_prior import DepthPrior
@@ -256,10 +256,11 @@ class TGSFormer(nn.Module):
         retrieved, handles = memory.query_fov(ctx.K, ctx.T_world_cam, frame.image_hw, m.near_m, m.far_m)
         retrieved = retrieved.to(local.device, local.dtype)
         timer.lap("memory_query")
+        deferred = value_checks_are_deferred()  # then validate what is written to the memory here
         if variant == "tgsformer_c":  # concatenation baseline: no DTE, no CAVF
             final = GaussianSet.cat([local, retrieved])
             timer.lap("dte")
-            memory.insert(local.detach())
+            memory.insert((local.validate() if deferred else local).detach())
         else:
             if self.dte is None:
                 loc, hist = local, retrieved
@@ -271,7 +272,7 @@ class TGSFormer(nn.Module):
             union = loc if hist is None or len(hist) == 0 else GaussianSet.cat([loc, hist])
             final = self.fuse(union) if self.cfg.uses_cavf else union
             timer.lap("cavf")
-            memory.update(handles, final.detach())
+            memory.update(handles, (final.validate() if deferred else final).detach())
         timer.lap("memory_update")
         stages["dte"] = final
         probs, stage_probs = None, {}

@@ -158,11 +158,17 @@ class MappingPipeline:
 
     @torch.no_grad()
     def process(self, frame: Frame, grid: VoxelGrid | None = None) -> FrameResult:
-        """One embodied step; ``grid`` defaults to :func:`local_grid_for_pose` of the frame."""
+        """One embodied step; ``grid`` defaults to :func:`local_grid_for_pose` of the frame.
+
+        The network's intermediate Gaussian sets skip the per-construction value checks
+        (``value_checks_deferred``); ``step`` validates the set it writes to the memory."""
+        from tgsformer_core.geometry.gaussians import value_checks_deferred
+
         t0 = time.perf_counter()
         T = frame.T_world_cam[0].cpu().numpy()
         grid = grid or local_grid_for_pose(T)
-        out = self.model.step(frame, self.memory, grid)
+        with value_checks_deferred():
+            out = self.model.step(frame, self.memory, grid)
         centers, labels, conf = occupied_from_probs(out.probs, grid, self.min_confidence)
         timings = dict(getattr(out, "timings_ms", {}) or {})
         timings["total"] = (time.perf_counter() - t0) * 1e3
