@@ -184,8 +184,8 @@ class _Accumulators:
 
     ``num`` is kept transposed, ``[C-1, T]``, and filled one class at a time with 1-D
     ``index_add_``: on CPU that is ~4x faster than one ``scatter_add_`` of ``[Q, C-1]`` rows (and
-    materialises no ``[Q, C-1]`` temporaries), and each voxel still sums its pairs in pair order,
-    so the result is bit-identical to the row-wise scatter.
+    materialises no ``[Q, C-1]`` temporaries); it sums the same products, equal to the row-wise
+    scatter up to float round-off (tests/test_fast_paths.py).
     """
 
     def __init__(self, n_targets: int, n_logits: int, like: Tensor) -> None:

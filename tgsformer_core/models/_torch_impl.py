@@ -27,7 +27,7 @@ def deformable_sample_reference(
     agg = grid.new_zeros(G, E // G, N)
     for lvl, f in enumerate(feats):
         s = F.grid_sample(f, grid[None].to(f.dtype), mode="bilinear", padding_mode="zeros", align_corners=False)[0]  # [E, N, P]
-        agg = agg + (s.to(w.dtype).view(G, -1, N, P) * w[lvl][:, None]).sum(-1)
+        agg = agg + (s.to(w.dtype).view(G, E // G, N, P) * w[lvl][:, None]).sum(-1)  # (a51de83: view(G, -1, ...), undefined for N = 0)
     return agg.permute(2, 0, 1).reshape(N, E)
 
 

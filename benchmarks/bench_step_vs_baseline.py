@@ -1,0 +1,186 @@
+"""The embodied ``tiny`` step of this checkout vs a previous commit, in one run, on the same frames.
+
+What is timed is what ``tgsformer run`` reports as ``step_ms``: per frame, ``make_frame`` +
+``MappingPipeline.process`` (the node's per-frame path) with the shipped model, over every frame of
+one synthetic room bag (the demo's room, ``--frames`` long). The previous implementation runs from a ``git
+worktree`` of ``--baseline`` (default a51de83, before the speed work) created under the temporary
+folder, in a subprocess with ``PYTHONPATH`` pointing at it, through the same per-frame loop as
+``bags.run.run_bag`` (timed the same way); this checkout runs the same way, after the thread set-up
+of ``tgsformer run`` (``--threads``; the baseline has none and uses torch's default).
+
+Each configuration runs ``quiet`` and ``busy`` (a second process keeps one core busy with a fixed
+Python busy loop, started before and stopped after the run). Configurations are interleaved
+(A B A B ...) for ``--rounds`` rounds and medians are reported, because other work on a shared
+machine drifts over minutes. Printed: a markdown table of median step p50 / p95 per configuration
+and condition, and the ratios baseline / new and busy / quiet.
+
+    .venv/bin/python benchmarks/bench_step_vs_baseline.py                # a51de83 vs this checkout
+    .venv/bin/python benchmarks/bench_step_vs_baseline.py --rounds 5 --keep-baseline
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_bag(out: Path, frames: int) -> Path:
+    """The demo's synthetic room as a bag (this checkout's converter; both versions read it)."""
+    sys.path.insert(0, str(ROOT))
+    from tgsformer_ros.demo import make_demo_bag
+
+    bag, _ = make_demo_bag(out, frames=frames)
+    return bag
+
+
+def baseline_tree(commit: str, parent: Path) -> Path:
+    """A detached ``git worktree`` of ``commit`` under ``parent`` (created when missing)."""
+    tree = parent / f"tgsformer_{commit[:12]}"
+    if not (tree / "bags" / "run.py").is_file():
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--force", str(tree), commit], check=True, capture_output=True)
+    return tree
+
+
+def remove_tree(tree: Path) -> None:
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False, capture_output=True)
+
+
+class BusyNeighbour:
+    """A second process spinning a fixed Python busy loop on one core while the block runs."""
+
+    def __enter__(self) -> "BusyNeighbour":
+        self.proc = subprocess.Popen([sys.executable, "-c", "while True:\n    pass\n"])
+        time.sleep(0.5)  # let it reach its loop
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
+RUNNER = r"""
+import json, sys, time
+from pathlib import Path
+try:  # this checkout: what `tgsformer run` does before torch is imported (absent at a51de83)
+    from tgsformer_core.runtime.threads import configure_threads, prepare_openmp
+    prepare_openmp()
+except ImportError:
+    configure_threads = None
+from bags.run import iter_bag_frames
+try:
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+except ImportError:  # before the layered layout
+    from tgsformer_core.pipeline import MappingPipeline
+import torch
+if configure_threads is not None:
+    configure_threads(int(sys.argv[3]))
+pipe = MappingPipeline.from_checkpoint()
+wall, cpu = [], []
+for fr in iter_bag_frames(Path(sys.argv[1])):
+    t0, c0 = time.perf_counter(), time.process_time()
+    frame = pipe.make_frame(fr.rgb, fr.K, fr.T_world_cam, fr.depth_m, fr.stamp_ns)  # as bags.run.run_bag times it
+    pipe.process(frame)
+    wall.append((time.perf_counter() - t0) * 1e3)
+    cpu.append((time.process_time() - c0) * 1e3)
+Path(sys.argv[2]).write_text(json.dumps({"step_ms": wall, "cpu_ms": cpu, "torch_threads": torch.get_num_threads(), "memory": len(pipe.memory)}))
+"""
+
+
+def run_step(tree: Path, bag: Path, out_json: Path, threads: int, env_extra: dict[str, str]) -> dict:
+    """The per-frame loop of ``tgsformer run`` (``make_frame`` + ``process``, timed the same way),
+    run by ``tree``'s code in a subprocess; per-frame wall and process CPU milliseconds."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "MKL_NUM_THREADS")}
+    env.update(PYTHONPATH=str(tree), **env_extra)
+    cmd = [sys.executable, "-c", RUNNER, str(bag), str(out_json), str(threads)]
+    res = subprocess.run(cmd, cwd=str(tree), env=env, capture_output=True, text=True, timeout=3600)
+    if res.returncode != 0:
+        raise RuntimeError(f"the step runner (PYTHONPATH={tree}) failed:\n{res.stderr[-2000:]}")
+    return json.loads(out_json.read_text())
+
+
+def _pct(values: list[float], q: float) -> float:
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline", default="a51de83", help="commit of the previous implementation")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (A B A B ...)")
+    ap.add_argument("--frames", type=int, default=20, help="frames of the synthetic room bag")
+    ap.add_argument("--warmup", type=int, default=2, help="first frames of each run left out of the percentiles")
+    ap.add_argument("--new-threads", type=int, nargs="+", default=[0, 2], help="--threads values for this checkout (0 = its default)")
+    ap.add_argument("--baseline-one-thread", action="store_true", help="also time the baseline with OMP_NUM_THREADS=1")
+    ap.add_argument("--new", default=str(ROOT), help="source tree of the new implementation (default: this checkout)")
+    ap.add_argument("--workdir", default=None, help="folder for the bag, the worktree and the JSON files (default: a temporary one)")
+    ap.add_argument("--keep-baseline", action="store_true", help="leave the baseline worktree in place")
+    args = ap.parse_args(argv)
+
+    work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_step_"))
+    work.mkdir(parents=True, exist_ok=True)
+    bag = make_bag(work / "room", args.frames)
+    tree = baseline_tree(args.baseline, work)
+    configs: list[tuple[str, Path, int, dict[str, str]]] = [(f"{args.baseline} (torch default threads)", tree, 0, {})]
+    if args.baseline_one_thread:
+        configs.append((f"{args.baseline} OMP_NUM_THREADS=1", tree, 0, {"OMP_NUM_THREADS": "1"}))
+    for t in args.new_threads:
+        configs.append((f"this checkout --threads {t}" + (" (default)" if t == 0 else ""), Path(args.new), t, {}))
+    results: dict[tuple[str, str], list[dict]] = {}
+    try:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.rounds * len(configs) * 2, desc="runs", unit="run", dynamic_ncols=True)
+        for r in range(args.rounds):
+            for name, where, threads, env_extra in configs:
+                for cond in ("quiet", "busy"):
+                    out = work / f"r{r}_{abs(hash(name)) % 10**6}_{cond}.json"
+                    if cond == "busy":
+                        with BusyNeighbour():
+                            s = run_step(where, bag, out, threads, env_extra)
+                    else:
+                        s = run_step(where, bag, out, threads, env_extra)
+                    steps = s["step_ms"][args.warmup :]
+                    s.update(step_ms_p50=_pct(steps, 50), step_ms_p95=_pct(steps, 95), cpu_ms_p50=_pct(s["cpu_ms"][args.warmup :], 50))
+                    results.setdefault((name, cond), []).append(s)
+                    bar.update(1)
+                    bar.set_postfix(last=f"{s['step_ms_p50']:.0f} ms")
+        bar.close()
+    finally:
+        if not args.keep_baseline:
+            remove_tree(tree)
+
+    def med(name: str, cond: str, key: str) -> float:
+        return statistics.median(s[key] for s in results[(name, cond)])
+
+    base = configs[0][0]
+    load = os.getloadavg()
+    print(f"\nCPU, {os.cpu_count()} cores, load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: other work ran meanwhile)")
+    print(f"embodied tiny step as `tgsformer run` times it (make_frame + process; {args.frames}-frame synthetic room, shipped model, first {args.warmup} frames left out);")
+    print(f"p50 / p95 over frames, then the median over {args.rounds} interleaved rounds; ms. CPU = process CPU time per step (all threads).\n")
+    head = ["implementation", "threads", "quiet p50", "quiet p95", "quiet CPU p50", "busy p50", "busy p95", "busy / quiet", f"{base.split()[0]} / this, quiet", f"{base.split()[0]} / this, busy"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    bq, bb = med(base, "quiet", "step_ms_p50"), med(base, "busy", "step_ms_p50")
+    for name, *_ in configs:
+        q, b = med(name, "quiet", "step_ms_p50"), med(name, "busy", "step_ms_p50")
+        cells = [name, str(results[(name, "quiet")][0]["torch_threads"]), f"{q:.0f}", f"{med(name, 'quiet', 'step_ms_p95'):.0f}", f"{med(name, 'quiet', 'cpu_ms_p50'):.0f}", f"{b:.0f}", f"{med(name, 'busy', 'step_ms_p95'):.0f}", f"{b / q:.2f}x", f"{bq / q:.2f}x", f"{bb / b:.2f}x"]
+        print("| " + " | ".join(cells) + " |")
+    print("\nper round, step p50 ms (quiet / busy):")
+    for name, *_ in configs:
+        print(f"  {name}: " + ", ".join(f"{a['step_ms_p50']:.0f}/{c['step_ms_p50']:.0f}" for a, c in zip(results[(name, 'quiet')], results[(name, 'busy')])))
+    (work / "results.json").write_text(json.dumps({f"{n}|{c}": v for (n, c), v in results.items()}, indent=2))
+    print(f"\nraw summaries: {work / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
