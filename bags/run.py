@@ -261,11 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tgsformer_core.evaluation.metrics import format_table
-
     from tgsformer_core.runtime.threads import configure_threads, prepare_openmp, thread_settings
 
     prepare_openmp()  # before torch is imported: idle OpenMP threads sleep instead of spinning
+    from tgsformer_core.evaluation.metrics import format_table
+
     args = build_parser().parse_args(argv)
     try:
         configure_threads(args.threads)

@@ -4,7 +4,10 @@ Rows: for each preset, the monocular path (``forward_mono`` + splat of the final
 60x60x36 / 0.08 m box) and a full embodied ``step`` on a memory pre-filled with
 ``--memory`` primitives (one per 0.12 m voxel of a 7.2 x 7.2 x 3 m room around the camera).
 Milliseconds are medians over ``--frames`` frames after one warm-up frame (``time.perf_counter``
-laps inside the model). Primitives: before CAVF = local + retrieved, after = fused.
+laps inside the model). Primitives: before CAVF = local + retrieved, after = fused. A last row per
+preset repeats the step with a busy neighbour: a second process running a fixed busy loop on one
+core, started before and stopped after those frames (``--no-busy`` skips it); compare its total
+with the quiet step row above it.
 
     .venv/bin/python benchmarks/bench_model.py                 # tiny (10 frames) and paper (2)
     .venv/bin/python benchmarks/bench_model.py --presets tiny --frames 20 --threads 2
@@ -13,19 +16,26 @@ laps inside the model). Primitives: before CAVF = local + retrieved, after = fus
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _busy import BusyNeighbour  # noqa: E402
+from tgsformer_core.runtime.threads import configure_threads, prepare_openmp  # noqa: E402
+
+prepare_openmp()  # as the node does, before torch is imported
+import torch  # noqa: E402
 
 from tgsformer_core.models.config import apply_overrides, load_preset  # noqa: E402
 from tgsformer_core.mapping.frame import Frame  # noqa: E402
-from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat  # noqa: E402
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, value_checks_deferred  # noqa: E402
 from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
 from tgsformer_core.models import TGSFormer  # noqa: E402
 
@@ -79,7 +89,7 @@ def prefill(memory, n: int, feature_dim: int, seed: int = 0) -> None:
     memory.insert(gs)
 
 
-def bench(preset: str, frames: int, memory_size: int, overrides: dict | None = None) -> list[dict]:
+def bench(preset: str, frames: int, memory_size: int, overrides: dict | None = None, busy: bool = True) -> list[dict]:
     cfg = apply_overrides(load_preset(preset), overrides or {})
     if preset == "paper":  # random Depth-Anything weights predict ~10 m: keep those samples
         cfg = apply_overrides(cfg, {"lifter.max_depth_m": 20.0})
@@ -103,16 +113,20 @@ def bench(preset: str, frames: int, memory_size: int, overrides: dict | None = N
                 laps.append(ms)
                 prims.append((len(out.stages[0][f"gse{cfg.encoder_block.n_blocks}"]), len(out.stages[0]["dte"]), 0))
         rows.append(_row(preset, "mono", laps, prims, params, build_s))
-        memory = model.new_memory()
-        prefill(memory, memory_size, cfg.embed_dim)
-        laps, prims = [], []
-        for i in range(frames + 1):
-            fr = make_frame(cfg, 20.0 * i, 100 + i)
-            out = model.step(fr, memory, local_grid(fr.T_world_cam[0]))
-            if i:
-                laps.append(out.timings_ms)
-                prims.append((out.n_local + out.n_retrieved, out.n_fused, out.n_retrieved))
-        rows.append(_row(preset, f"step, memory {memory_size // 1000}k -> {len(memory) // 1000}k", laps, prims, params, build_s))
+        for neighbour in ("quiet", "busy") if busy else ("quiet",):
+            memory = model.new_memory()
+            prefill(memory, memory_size, cfg.embed_dim)
+            laps, prims = [], []
+            with BusyNeighbour() if neighbour == "busy" else contextlib.nullcontext():
+                for i in range(frames + 1):
+                    fr = make_frame(cfg, 20.0 * i, 100 + i)
+                    with value_checks_deferred():  # as MappingPipeline.process runs it
+                        out = model.step(fr, memory, local_grid(fr.T_world_cam[0]))
+                    if i:
+                        laps.append(out.timings_ms)
+                        prims.append((out.n_local + out.n_retrieved, out.n_fused, out.n_retrieved))
+            mode = f"step, memory {memory_size // 1000}k -> {len(memory) // 1000}k" + (", busy neighbour" if neighbour == "busy" else "")
+            rows.append(_row(preset, mode, laps, prims, params, build_s))
     return rows
 
 
@@ -139,18 +153,19 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", default=["tiny", "paper"])
     ap.add_argument("--frames", type=int, default=None, help="timed frames per row (default: tiny 10, paper 2)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = what the node uses: OMP_NUM_THREADS, else 1)")
+    ap.add_argument("--no-busy", dest="busy", action="store_false", help="skip the step row with a busy neighbour")
     ap.add_argument("--memory", type=int, default=20_000, help="primitives pre-filled in the memory for the step row")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (YAML value), e.g. encoder_block.n_blocks=2")
     args = ap.parse_args(argv)
     import yaml
 
     overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.set)}
-    torch.set_num_threads(args.threads)
+    threads = configure_threads(args.threads)
     rows = []
     for p in args.presets:
-        rows += bench(p, args.frames or (2 if p == "paper" else 10), args.memory, overrides)
-    print(f"CPU, torch {torch.__version__}, {args.threads} threads; milliseconds (median per frame); overrides {overrides or 'none'}\n")
+        rows += bench(p, args.frames or (2 if p == "paper" else 10), args.memory, overrides, args.busy)
+    print(f"CPU, torch {torch.__version__}, {threads} threads, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'default')}; milliseconds (median per frame); overrides {overrides or 'none'}\n")
     print(markdown(rows))
 
 

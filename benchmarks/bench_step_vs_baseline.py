@@ -27,10 +27,12 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _busy import BusyNeighbour  # noqa: E402
 
 
 def make_bag(out: Path, frames: int) -> Path:
@@ -54,33 +56,23 @@ def remove_tree(tree: Path) -> None:
     subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False, capture_output=True)
 
 
-class BusyNeighbour:
-    """A second process spinning a fixed Python busy loop on one core while the block runs."""
-
-    def __enter__(self) -> "BusyNeighbour":
-        self.proc = subprocess.Popen([sys.executable, "-c", "while True:\n    pass\n"])
-        time.sleep(0.5)  # let it reach its loop
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.proc.terminate()
-        self.proc.wait(timeout=10)
-
-
 RUNNER = r"""
-import json, sys, time
+import json, os, sys, time
 from pathlib import Path
-try:  # this checkout: what `tgsformer run` does before torch is imported (absent at a51de83)
+tree = Path(os.environ["PYTHONPATH"])
+if (tree / "tgsformer_core" / "runtime" / "threads.py").is_file():  # what `tgsformer run` does first
     from tgsformer_core.runtime.threads import configure_threads, prepare_openmp
     prepare_openmp()
-except ImportError:
+else:  # a51de83: no thread set-up, torch's default
     configure_threads = None
 from bags.run import iter_bag_frames
-try:
+if (tree / "tgsformer_core" / "runtime" / "pipeline.py").is_file():
     from tgsformer_core.runtime.pipeline import MappingPipeline
-except ImportError:  # before the layered layout
+else:  # before the layered layout
     from tgsformer_core.pipeline import MappingPipeline
 import torch
+import tgsformer_core
+assert Path(tgsformer_core.__file__).resolve().is_relative_to(tree.resolve()), tgsformer_core.__file__
 if configure_threads is not None:
     configure_threads(int(sys.argv[3]))
 pipe = MappingPipeline.from_checkpoint()
