@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path) -> dict:
+def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path, threads: int = 0) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -32,7 +32,7 @@ def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_
     from bags.play import BagPlayer
     from tgsformer_ros.demo import REMAPS
 
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", "__node:=bench_mapper", "-p", "use_sim_time:=true", "-p", f"queue_size:={queue_size}", "-p", "diagnostics_period_s:=0.25", "-p", "map_publish_period_s:=2.0"]
+    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", "__node:=bench_mapper", "-p", "use_sim_time:=true", "-p", f"queue_size:={queue_size}", "-p", "diagnostics_period_s:=0.25", "-p", "map_publish_period_s:=2.0", "-p", f"threads:={threads}"]
     if checkpoint:
         cmd += ["-p", f"checkpoint:={checkpoint}"]
     for k, v in REMAPS.items():
@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="1,2,5")
     p.add_argument("--queue-size", type=int, default=4)
     p.add_argument("--checkpoint", default=None)
+    p.add_argument("--threads", type=int, default=0, help="the node's 'threads' parameter (0 = OMP_NUM_THREADS, else 1)")
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 90 + 5))
     from tgsformer_ros.demo import make_demo_bag
@@ -101,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         bag, _ = make_demo_bag(work, seed=31, frames=args.frames, fps=args.fps)
-        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work) for r in args.rates.split(",")]
-    print(f"machine: {platform.machine()} cpu_count={os.cpu_count()} torch={torch.__version__}; bag: {args.frames} frames at {args.fps:g} Hz; queue_size {args.queue_size}")
+        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work, threads=args.threads) for r in args.rates.split(",")]
+    print(f"machine: {platform.machine()} cpu_count={os.cpu_count()} torch={torch.__version__}; bag: {args.frames} frames at {args.fps:g} Hz; queue_size {args.queue_size}; node threads {args.threads} (0 = default)")
     print("| replay rate | input rate (Hz) | processed | dropped | latency p50 (ms) | latency p95 (ms) | worker p50 (ms) | memory (Gaussians) | memory (MiB) | max queue / bound |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
