@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from tgsformer_core.runtime import threads as th
+from test_bags_run import bag  # noqa: F401  (the same small synthetic bag fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,18 +41,6 @@ def test_prepare_openmp_only_before_torch_and_keeps_a_user_setting():
     assert out == ["True", "active"]  # the user's choice wins
     with pytest.raises(ValueError, match="wait_policy"):
         th.prepare_openmp("sometimes")
-
-
-@pytest.fixture(scope="module")
-def bag(tmp_path_factory) -> Path:
-    from bags.convert import convert_sequence
-    from tgsformer_core.data.synthetic import generate_dataset
-
-    root = tmp_path_factory.mktemp("threadbag")
-    generate_dataset(root / "d", 0, 1, frames_per_scene=2, image_hw=(120, 160), seed=5, workers=1, progress=False)
-    pkl = sorted((root / "d" / "scene_occ" / "global_occ_package").glob("*.pkl"))[0]
-    convert_sequence(pkl, root / "bag", fps=5.0, progress=False)
-    return root / "bag"
 
 
 def _run(bag: Path, tmp_path: Path, args: list[str], env_extra: dict[str, str]) -> dict:
