@@ -142,7 +142,8 @@ class GaussianSet:
         sem_logits: ``[N, C-1]`` logits of the 11 occupied classes (column k = class k+1).
         features: ``[N, D]`` embeddings carried through the network and the memory, or None.
 
-    Construction validates shapes, dtypes and values and raises ``ValueError`` naming the field.
+    Construction validates shapes, dtypes and values and raises ``ValueError`` naming the field;
+    inside :func:`value_checks_deferred` only shapes, dtypes and devices (then :meth:`validate`).
     """
 
     means: Tensor
