@@ -199,7 +199,9 @@ class MapperNode(Node):
     def _init_mapper(self, pipeline) -> None:
         if pipeline is None:
             from tgsformer_core.runtime.pipeline import MappingPipeline
+            from tgsformer_core.runtime.threads import configure_threads
 
+            configure_threads(self.cfg.threads)
             try:
                 pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
             except (FileNotFoundError, ValueError, RuntimeError) as e:
@@ -639,6 +641,9 @@ def main(args: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from tgsformer_core.runtime.threads import prepare_openmp
+
+    prepare_openmp()  # before torch is imported: idle OpenMP threads sleep instead of spinning
     dds.APPLIED_NOTE = dds.apply_profile()  # before rclpy.init: the participant reads it
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()

@@ -1,8 +1,29 @@
 """What runs online, on top of the model: :class:`MappingPipeline` (frame in, local occupancy
 out, global map on demand) and :class:`FrameSync` (which frame to map, the one sync policy).
-The ROS node and the offline runner both drive them."""
+The ROS node and the offline runner both drive them.
 
-from tgsformer_core.runtime.frame_sync import FrameSync, FrameSyncConfig
-from tgsformer_core.runtime.pipeline import MappingPipeline
+Names are resolved on first access (PEP 562), so ``tgsformer_core.runtime.threads`` can set
+OpenMP's environment before anything imports torch."""
 
-__all__ = ["FrameSync", "FrameSyncConfig", "MappingPipeline"]
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_PUBLIC = {
+    "FrameSync": "tgsformer_core.runtime.frame_sync",
+    "FrameSyncConfig": "tgsformer_core.runtime.frame_sync",
+    "MappingPipeline": "tgsformer_core.runtime.pipeline",
+}
+__all__ = sorted(_PUBLIC)
+
+if TYPE_CHECKING:
+    from tgsformer_core.runtime.frame_sync import FrameSync, FrameSyncConfig
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module 'tgsformer_core.runtime' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
