@@ -1,5 +1,5 @@
 # Parameters of the tgsformer mapper node (every field of tgsformer_ros.params.MapperConfig).
-# Generated from the dataclass defaults; edit values, keep the keys.
+# Generated from the dataclass defaults (python -m tgsformer_ros.params); edit values, keep the keys.
 mapper:
   ros__parameters:
     # model preset used when no checkpoint is given (tiny | paper)  (read-only: restart to change)
@@ -8,7 +8,7 @@ mapper:
     checkpoint: ''
     # torch device for the model (cpu, cuda, cuda:1)  (read-only: restart to change)
     device: cpu
-    # torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)  (read-only: restart to change)
+    # torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)  (range [0, 256]; read-only: restart to change)
     threads: 0
     # frame of every output and of the input poses  (read-only: restart to change)
     map_frame: map
@@ -48,19 +48,19 @@ mapper:
     map_publish_period_s: 2.0
     # publish ~/map_markers (one CUBE_LIST per (block, class), stable ids, changed ones only)
     publish_markers: true
-    # cube budget of ~/map_markers: past it every k-th voxel of each block is drawn (logged, diagnostics map_marker_decimation); 0 = no cap
+    # cube budget of ~/map_markers: past it every k-th voxel of each block is drawn (logged, diagnostics map_marker_decimation); 0 = no cap  (range [0, 100000000])
     max_marker_voxels: 500000
-    # resend every marker this often so late-joining viewers converge (0 = only after load / reset / decimation change)
+    # resend every marker this often so late-joining viewers converge (0 = only after load / reset / decimation change)  (range [0, 86400])
     map_markers_full_period_s: 30.0
-    # most Gaussians kept in RAM; past it far regions are spilled to disk (or forgotten, spill_mode); 0 = no bound  (read-only: restart to change)
+    # most Gaussians kept in RAM; past it far regions are spilled to disk (or forgotten, spill_mode); 0 = no bound  (range [0, 1000000000]; read-only: restart to change)
     max_primitives: 0
-    # most MiB of Gaussians kept in RAM (like max_primitives); 0 = no bound  (read-only: restart to change)
+    # most MiB of Gaussians kept in RAM (like max_primitives); 0 = no bound  (range [0, 1e+06]; read-only: restart to change)
     max_memory_mb: 0.0
     # past max_primitives / max_memory_mb: spill (far regions to safetensors shards, paged back on return) or forget them  (read-only: restart to change)
     spill_mode: spill
     # folder of the spilled shards; empty = a temporary folder (a save writes them next to map_path)  (read-only: restart to change)
-    spill_dir: ""
-    # > 0: forget the map farther than this from the camera (nvblox's map_clearing_radius_m)  (read-only: restart to change)
+    spill_dir: ''
+    # > 0: forget the map farther than this from the camera (nvblox's map_clearing_radius_m)  (range [0, 100000]; read-only: restart to change)
     map_clearing_radius_m: 0.0
     # publish ~/gaussians (MarkerArray of ellipsoids of the current frame); may be switched at run time
     publish_gaussians: false
@@ -104,7 +104,7 @@ mapper:
     camera_frame: ''
     # 'x y z qx qy qz qw': the camera optical frame in the pose topic's child frame (e.g. base_link), used when TF does not have that link; empty = TF only  (read-only: restart to change)
     camera_extrinsic: ''
-    # history kept per dynamic TF link  (read-only: restart to change)
+    # history kept per dynamic TF link  (range [0.1, 3600]; read-only: restart to change)
     tf_cache_s: 10.0
     # drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)
     require_registered_depth: true
@@ -112,11 +112,11 @@ mapper:
     intrinsics_source: P
     # publish ~/projected_map (nav_msgs/OccupancyGrid, latched) and ~/projected_map_updates every map_publish_period_s
     publish_projected_map: true
-    # lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free
+    # lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free  (range [-100, 100])
     projection_min_z_m: 0.1
-    # highest voxel centre that makes a ~/projected_map cell occupied (top of the band)
+    # highest voxel centre that makes a ~/projected_map cell occupied (top of the band)  (range [-100, 100])
     projection_max_z_m: 2.0
     # comma-separated classes that never make a ~/projected_map cell occupied
-    projection_exclude_classes: floor,ceiling
-    # cell size of ~/projected_map  (read-only: restart to change)
+    projection_exclude_classes: 'floor,ceiling'
+    # cell size of ~/projected_map  (range [0.01, 10]; read-only: restart to change)
     projection_resolution_m: 0.08

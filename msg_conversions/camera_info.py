@@ -151,12 +151,13 @@ def camera_matrix_from_msg(msg: Any, source: str = "P") -> tuple[np.ndarray, tup
     hw = _check_hw((msg.height, msg.width), field="height/width")
     k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
     p = np.asarray(msg.p, dtype=np.float64).reshape(-1)
+    if k.size != 9:
+        raise ConversionError("k", "9 values (row-major 3x3)", k.size)
+    # K is checked even when P is used: a zero / NaN / negative-focal K beside a valid P is a
+    # corrupted or uncalibrated message (sensor_msgs: an uncalibrated camera zeroes K *and* P)
+    K = validate_K(k.reshape(3, 3), field="k")
     if source == "P" and p.size == 12 and np.any(p != 0.0):
         K = validate_K(p.reshape(3, 4)[:, :3], field="p")
-    else:
-        if k.size != 9:
-            raise ConversionError("k", "9 values (row-major 3x3)", k.size)
-        K = validate_K(k.reshape(3, 3), field="k")
     d = np.asarray(msg.d, dtype=np.float64).reshape(-1)
     note = None
     if d.size and np.any(d != 0.0):

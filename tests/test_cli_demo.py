@@ -71,7 +71,10 @@ def test_demo_reduced_size_records_every_frame(tmp_path):
 
     frames = 4
     res = run_demo(tmp_path / "demo", frames=frames, fps=2.0, progress=False, timeout_s=200)
-    assert res["frames_processed"] == frames and res["frames_dropped"] == 0
+    # every frame is mapped or skipped by the node's policy (frame_policy newest: on a loaded
+    # machine a newer ready frame supersedes an older one); none is lost
+    assert res["frames_processed"] + res["frames_skipped"] == frames and res["frames_dropped"] == 0
+    assert res["frames_processed"] >= 1
     assert 0.0 <= res["iou"] <= 1.0 and res["memory_primitives"] > 0
     rrd = Path(res["rrd"])
     assert rrd.is_file() and rrd.stat().st_size > 0
@@ -84,7 +87,7 @@ def test_demo_reduced_size_records_every_frame(tmp_path):
         for v in batch.column("frame").to_pylist():
             if v is not None:
                 seen.setdefault(str(path), set()).add(int(v))
-    want = set(range(frames))
+    want = set(range(res["frames_processed"]))  # the rerun 'frame' timeline counts mapped frames
     needed = ["/world/camera", "/world/camera/image", "/world/local_occupancy"]
     for ent in needed:
         got = {f for p, fs in seen.items() if p.rstrip("/").endswith(ent.rstrip("/")) for f in fs}

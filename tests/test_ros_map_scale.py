@@ -122,7 +122,9 @@ def test_two_rooms_80m_apart_then_load_publishes_at_once(tmp_path, domain, frame
 
     node = ros
     # max_primitives: room A (80 m behind) must go to disk while room B is mapped
-    proc, log = start_node(tmp_path, domain, "scale_mapper", "map_publish_period_s:=0.5", "max_marker_voxels:=2000", "max_primitives:=2500", f"spill_dir:={tmp_path / 'spill'}")
+    # the camera teleports 80 m between the rooms to keep the test short (a robot would drive):
+    # the pose gate (max_jump_m) must let that jump through
+    proc, log = start_node(tmp_path, domain, "scale_mapper", "map_publish_period_s:=0.5", "max_marker_voxels:=2000", "max_primitives:=2500", f"spill_dir:={tmp_path / 'spill'}", "max_jump_m:=1000.0")
     heard = Listener(node, "scale_mapper")
     try:
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -80,3 +80,7 @@ def test_shipped_params_yaml_matches_the_dataclass():
     assert set(params) == {f.name for f in dataclasses.fields(MapperConfig)}
     for k, v in params.items():
         assert check_value(k, v) is None, (k, v)
+    from tgsformer_ros.params import defaults_yaml
+
+    # the shipped file is exactly what the dataclass generates (help, ranges, defaults)
+    assert (Path(__file__).resolve().parents[1] / "config" / "mapper.yaml").read_text() == defaults_yaml()

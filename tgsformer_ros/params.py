@@ -220,3 +220,31 @@ def descriptor_for(f: dataclasses.Field):
         else:
             desc.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
     return desc
+
+
+def defaults_yaml() -> str:
+    """``config/mapper.yaml``: every parameter with its default, help, range and read-only flag
+    (``python -m tgsformer_ros.params > config/mapper.yaml`` regenerates it; a test compares)."""
+    import yaml
+
+    lines = [
+        "# Parameters of the tgsformer mapper node (every field of tgsformer_ros.params.MapperConfig).",
+        "# Generated from the dataclass defaults (python -m tgsformer_ros.params); edit values, keep the keys.",
+        "mapper:",
+        "  ros__parameters:",
+    ]
+    for f in dataclasses.fields(MapperConfig):
+        notes = []
+        rng = f.metadata.get("range")
+        if rng is not None:
+            notes.append(f"range [{_fmt(rng[0])}, {_fmt(rng[1])}]")
+        if f.metadata.get("read_only"):
+            notes.append("read-only: restart to change")
+        lines.append(f"    # {f.metadata['help']}" + (f"  ({'; '.join(notes)})" if notes else ""))
+        value = yaml.safe_dump({f.name: f.default}, default_flow_style=True, width=10_000).strip()[1:-1]
+        lines.append(f"    {value}")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(defaults_yaml(), end="")
