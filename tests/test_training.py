@@ -65,13 +65,106 @@ def test_stage2_trains_only_the_dte(data, tmp_path):
     s1 = tmp_path / "s1"
     train(small(data, s1, steps=2))
     s2 = tmp_path / "s2"
-    train(small(data, s2, stage=2, steps=3, window=2, init=str(s1 / "checkpoint")))
+    train(small(data, s2, stage=2, steps=3, stage2_mode="windows", window=2, init=str(s1 / "checkpoint")))
     m1, _ = load_checkpoint(s1 / "checkpoint")
     m2, _ = load_checkpoint(s2 / "checkpoint")
     p1, p2 = dict(m1.named_parameters()), dict(m2.named_parameters())
     changed = {k for k in p1 if not torch.equal(p1[k], p2[k])}
     assert changed and all(k.startswith("dte.") for k in changed), sorted(changed)[:5]
     assert sorted(totals(s2)) == [1, 2, 3]
+
+
+def test_stage2_scenes_keep_one_memory_per_scene_and_resume_exactly(data, tmp_path):
+    """The paper's stage 2: each scene's frames in order through one memory that grows over the
+    scene and is fresh at the next scene; a run stopped mid-scene resumes with its memory."""
+    init = None  # stage 2 of the random tiny model: what is tested is the data flow, not quality
+    full = tmp_path / "s2"
+    summary = train(small(data, full, stage=2, steps=8, init=init))  # 2 scenes x 4 frames
+    rows = read_csv(full / "loss.csv")
+    assert [int(r["scene_frame"]) for r in rows] == [0, 1, 2, 3, 0, 1, 2, 3]
+    scenes = [int(r["scene_pos"]) for r in rows]
+    assert scenes == [0, 0, 0, 0, 1, 1, 1, 1]
+    mem = [int(float(r["memory"])) for r in rows]
+    for k in (0, 4):  # grows across a scene's frames...
+        assert mem[k] < mem[k + 3] and all(a <= b for a, b in zip(mem[k : k + 3], mem[k + 1 : k + 4])), mem
+    assert mem[4] < mem[3], mem  # ...and starts again at the next scene
+    assert summary["max_memory_primitives"] == max(mem)
+    part = tmp_path / "s2_part"
+    train(small(data, part, stage=2, steps=8, init=init, stop_after=2))  # stops mid-scene
+    assert (part / "train_memory.safetensors").is_file()
+    train(small(data, part, stage=2, steps=8, init=init))
+    a, b = totals(full), totals(part)
+    assert sorted(b) == list(range(1, 9))
+    for step in range(3, 9):
+        assert b[step] == pytest.approx(a[step], rel=1e-5), (step, a, b)
+    assert [int(float(r["memory"])) for r in read_csv(part / "loss.csv")] == mem
+
+
+def test_stage2_graph_is_cut_at_every_frame(data):
+    """Truncated back-propagation through the memory: frame 2's gradients do not depend on
+    whether frame 1 ran with autograd (the memory holds detached primitives), and frame 2's
+    backward needs nothing of frame 1's freed graph."""
+    from tgsformer_core.data.embodied import EmbodiedScanNetDataset
+    from tgsformer_core.models.config import load_preset
+    from tgsformer_core.models.tgsformer import TGSFormer
+    from tgsformer_core.training.losses import LossConfig
+    from tgsformer_core.training.train import collate_scene_frame, step_loss
+
+    ds = EmbodiedScanNetDataset(data, split="train", image_hw=(240, 320))
+    frames = ds[0]["frames"][:2]
+    loss_cfg = LossConfig(supervised_stages=("dte",))
+    grads = []
+    for frame1_grad in (True, False):
+        torch.manual_seed(0)
+        model = TGSFormer(load_preset("tiny")).train()
+        model.set_stage(2)
+        memory = model.new_memory()
+        b1, b2 = collate_scene_frame(frames[0]), collate_scene_frame(frames[1])
+        with torch.set_grad_enabled(frame1_grad):
+            t1, _ = step_loss(model, memory, b1, loss_cfg, torch.device("cpu"))
+        if frame1_grad:
+            t1["total"].backward()  # frees frame 1's graph
+        model.zero_grad(set_to_none=True)
+        retrieved, _ = memory.query_fov(b2["K"][0], b2["T_world_cam"][0], (240, 320), 0.05, 10.0)
+        assert len(retrieved) > 0 and not retrieved.means.requires_grad
+        t2, _ = step_loss(model, memory, b2, loss_cfg, torch.device("cpu"))
+        t2["total"].backward()
+        grads.append({k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None})
+    assert grads[0] and grads[0].keys() == grads[1].keys()
+    for k in grads[0]:
+        torch.testing.assert_close(grads[0][k], grads[1][k], rtol=0, atol=0)
+
+
+def test_class_weights_from_a_tiny_split_equal_a_hand_computation(tmp_path, capsys):
+    import math
+    import pickle
+
+    import numpy as np
+
+    from tgsformer_core.training.train import class_voxel_counts, class_weights_from_counts, main
+
+    occ = tmp_path / "occscannet"
+    a = np.zeros((60, 60, 36), np.uint8)
+    a[:10, :10, :1] = 3  # 100 wall
+    a[20, :20, 0] = 255  # 20 unknown
+    b = np.zeros((60, 60, 36), np.uint8)
+    b[:5, :10, :10] = 2  # 500 floor
+    b[30, 30, :10] = 11  # 10 objects
+    for name, t in (("00000", a), ("00010", b)):
+        (occ / "gathered_data" / "scene0000_00").mkdir(parents=True, exist_ok=True)
+        with open(occ / "gathered_data" / "scene0000_00" / f"{name}.pkl", "wb") as f:
+            pickle.dump({"target_1_4": t}, f)
+    (occ / "train_subscenes.txt").write_text("gathered_data/scene0000_00/00000.pkl\ngathered_data/scene0000_00/00010.pkl\n")
+    n = 60 * 60 * 36
+    hand = [n - 120 + n - 510, 0, 500, 100, 0, 0, 0, 0, 0, 0, 0, 10]
+    assert class_voxel_counts(tmp_path, "train") == hand
+    w = class_weights_from_counts(hand)
+    assert w[0] == pytest.approx(1 / math.log(2 * n - 630)) and w[2] == pytest.approx(1 / math.log(500))
+    assert w[3] == pytest.approx(1 / math.log(100)) and w[11] == pytest.approx(1 / math.log(10))
+    assert w[1] == pytest.approx(1 / math.log(2))  # absent: counted as 2 (never a target)
+    assert main(["--data", str(tmp_path), "--print-class-weights"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["voxel_counts"] == hand and out["inverse_log_weights"] == pytest.approx([round(v, 6) for v in w])
 
 
 def _torchrun(args: list[str], nproc: int, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:

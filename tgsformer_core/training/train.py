@@ -1,9 +1,22 @@
 """Two-stage TGSFormer training (paper section 3.4 and supplementary), torchrun-ready.
 
 Stage 1 (monocular pretraining): frames shuffled across scenes, ``forward_mono``, multi-stage
-supervision. Stage 2 (embodied fine-tuning): frames in scene order (Temporal-Occ-ScanNet windows),
-``step`` through a fresh Gaussian memory per window with one optimiser step per frame (as
-EmbodiedOcc does), only the Dual Temporal Encoder trainable at ``lr x stage2_lr_mult``.
+supervision. Stage 2 (embodied fine-tuning, the paper's): EmbodiedOcc-ScanNet scenes in a shuffled
+scene order, each scene's frames in order through **one persistent Gaussian memory per scene**
+(reset between scenes), one optimiser step per frame (as EmbodiedOcc does), only the Dual
+Temporal Encoder trainable at ``lr x stage2_lr_mult``. ``--stage2-mode windows`` keeps the
+Temporal-Occ-ScanNet alternative (fixed-length windows of Occ-ScanNet frames, a fresh memory per
+window).
+
+Back-propagation through the memory is truncated at every frame: the memory stores detached
+primitives (what the model writes back after a step), so frame ``t``'s loss reaches the DTE of
+frame ``t`` through the retrieved history's values but not the steps that produced them. With one
+optimiser step per frame this is the only consistent choice (the parameters of the earlier
+frames have already changed), and it keeps RAM flat over a scene.
+
+Lengths follow the paper by default: ``--epochs`` (stage 1: 10, stage 2: 5) sets the number of
+optimiser steps (stage 1: epochs x frames / global batch; stage 2: epochs x frames, batch 1 per
+process); ``--steps`` overrides it (a CPU-budget deviation).
 
 Both stages: AdamW (weight decay 0.01), backbone lr x0.1, cosine schedule with linear warm-up,
 gradient clipping, a checkpoint every ``checkpoint_every`` steps that resumes exactly (model,
@@ -58,14 +71,25 @@ class TrainConfig:
     """Dotted overrides of the model config, e.g. ``{"temporal.mode": "single"}``."""
     init: str | None = None
     """Checkpoint (folder or .safetensors) to start from; stage 2 starts from stage 1's."""
-    steps: int = 2000
-    """Optimiser steps (stage 2: frames); the length of the lr schedule."""
+    steps: int | None = None
+    """Optimiser steps (stage 2: frames); the length of the lr schedule. None: from ``epochs``."""
+    epochs: float | None = None
+    """Run length in passes over the training split when ``steps`` is None (paper: 10 for stage
+    1 on Occ-ScanNet, 5 for stage 2 on EmbodiedOcc-ScanNet; None = those)."""
     stop_after: int | None = None
     """Checkpoint and exit after this step (a preemptible run; rerun the same command to resume)."""
     batch_size: int = 2
     """Frames per process per step (stage 1). Stage 2 always steps one frame at a time."""
+    stage2_mode: str = "scenes"
+    """Stage 2 data: 'scenes' (EmbodiedOcc-ScanNet scenes in order, one memory per scene, the
+    paper's) or 'windows' (Temporal-Occ-ScanNet windows of ``window`` frames, a fresh memory each)."""
+    embodied_root: str | None = None
+    """Stage 2 'scenes': EmbodiedOcc-ScanNet root (``global_occ_package/``) or a folder holding
+    ``scene_occ/``; None: ``data_root`` (our generator writes both under one folder)."""
+    max_scene_frames: int | None = None
+    """Stage 2 'scenes': use at most this many frames of each scene (None: all; a budget knob)."""
     window: int = 8
-    """Stage 2: frames per temporal window (a fresh memory per window)."""
+    """Stage 2 'windows': frames per temporal window (a fresh memory per window)."""
     lr: float = 8e-4
     """Peak learning rate (paper: 8e-4 at global batch 8)."""
     backbone_lr_mult: float = 0.1
@@ -73,8 +97,10 @@ class TrainConfig:
     stage2_lr_mult: float = 0.1
     """Stage 2: learning-rate multiplier of the DTE."""
     weight_decay: float = 0.01
-    warmup_steps: int = 100
-    """Linear warm-up steps before the cosine decay (paper: 1000 mono, 500 embodied)."""
+    """AdamW weight decay (paper: 0.01)."""
+    warmup_steps: int = 1000
+    """Linear warm-up steps before the cosine decay (paper: 1000 iterations, stated for stage 1;
+    the same default for stage 2, where the paper is silent and EmbodiedOcc uses 500)."""
     min_lr_ratio: float = 0.01
     """Cosine floor as a fraction of the peak."""
     grad_clip: float = 35.0
@@ -90,6 +116,10 @@ class TrainConfig:
     threads: int = 0
     """torch CPU threads per process (0: torch's default)."""
     loss: LossConfig = field(default_factory=LossConfig)
+    class_weights: str = "none"
+    """Focal class weights: 'none' (all 1, the paper states none), 'inverse_log' (``1 / ln(count)``
+    of each class's voxels over the train split, the prior art's; computed at start and written
+    to the run's ``train_config.yaml``), or a comma-separated list of 12 numbers."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,6 +246,112 @@ def window_stream(dataset, window: int, seed: int, info: DistInfo, start_frame: 
         epoch, w_off = epoch + 1, 0
 
 
+def scene_order(n_scenes: int, epoch: int, seed: int, info: DistInfo) -> list[int]:
+    """Stage 2 'scenes': this process's scene indices of ``epoch`` (shuffled, sharded by rank)."""
+    g = torch.Generator().manual_seed(seed * 100_003 + epoch)
+    perm = torch.randperm(n_scenes, generator=g).tolist()
+    per_rank = len(perm) // info.world_size
+    return perm[info.rank * per_rank : (info.rank + 1) * per_rank]
+
+
+def count_scene_frames(dataset) -> list[int]:
+    """Frames per scene of an :class:`~tgsformer_core.data.embodied.EmbodiedScanNetDataset`, from
+    its per-frame stream files on disk (cheap: no image is read), capped by ``max_frames``."""
+    from tgsformer_core.data._formats import stream_pkl_relpath
+
+    out = []
+    for scene in dataset.scenes:
+        probe = dataset.root / stream_pkl_relpath(dataset.phase, scene, "00000")
+        n = len(list(probe.parent.glob(f"{scene}_*_new.pkl")))
+        if dataset.max_frames is not None:
+            n = min(n, int(dataset.max_frames))
+        out.append(n)
+    return out
+
+
+def epoch_frames(frame_counts: list[int], epoch: int, seed: int, info: DistInfo) -> int:
+    """Frames every process steps through in ``epoch``: the smallest share over the processes
+    (DDP needs equal step counts; a single process takes all of its scenes' frames)."""
+    shares = [sum(frame_counts[i] for i in scene_order(len(frame_counts), epoch, seed, dataclasses.replace(info, rank=r))) for r in range(info.world_size)]
+    return min(shares)
+
+
+def scene_stream(dataset, frame_counts: list[int], seed: int, info: DistInfo, position: tuple[int, int, int]) -> Iterator[tuple[int, int, int, dict[str, Any]]]:
+    """Stage 2 'scenes': ``(epoch, scene_pos, frame_pos, item)`` forever, from ``position =
+    (epoch, scene_pos, frame_pos)`` on. ``scene_pos`` indexes this process's scene order of the
+    epoch; frames come in order. A scene with fewer loadable frames than counted repeats its last
+    frame, and an epoch stops after :func:`epoch_frames` frames (so every process takes the same
+    number of steps under DDP)."""
+    epoch, s_pos, f_pos = position
+    while True:
+        order = scene_order(len(dataset), epoch, seed, info)
+        budget = epoch_frames(frame_counts, epoch, seed, info) - sum(frame_counts[order[k]] for k in range(s_pos)) - f_pos
+        for sp in range(s_pos, len(order)):
+            idx = order[sp]
+            n = frame_counts[idx]
+            if n == 0 or budget <= 0:
+                continue
+            scene = dataset[idx]
+            frames = scene["frames"]
+            if len(frames) < n:
+                log.warning("scene %s: %d frames loaded of %d counted; repeating the last", scene["scene"], len(frames), n)
+            for fp in range(f_pos, n):
+                if budget <= 0:
+                    break
+                budget -= 1
+                yield epoch, sp, fp, frames[min(fp, len(frames) - 1)]
+            f_pos = 0
+        epoch, s_pos = epoch + 1, 0
+
+
+def class_voxel_counts(data_root: str | Path, split: str = "train") -> list[int]:
+    """Voxels per class (0 empty .. 11) over the ``target_1_4`` of every frame of ``split``
+    (ignored 255 voxels excluded), as the prior art counts them for its class weights."""
+    import numpy as np
+
+    from tgsformer_core.classes import IGNORE_INDEX, N_CLASSES
+    from tgsformer_core.data._io import read_pickle, require
+    from tgsformer_core.data.occscannet import OccScanNetDataset
+
+    ds = OccScanNetDataset(data_root, split=split)
+    counts = np.zeros(N_CLASSES, dtype=np.int64)
+    for i in range(len(ds)):
+        path = ds.pkl_path(i)
+        t = np.asarray(require(read_pickle(path), "target_1_4", path))
+        t = t[t != IGNORE_INDEX]
+        counts += np.bincount(t.reshape(-1).astype(np.int64), minlength=N_CLASSES)[:N_CLASSES]
+    return [int(c) for c in counts]
+
+
+def class_weights_from_counts(counts: list[int]) -> tuple[float, ...]:
+    """``1 / ln(count)`` per class (:func:`~.losses.inverse_log_frequency_weights`); a class with
+    fewer than 2 voxels counts as 2 (its weight never matters: no voxel has it as target)."""
+    from tgsformer_core.training.losses import inverse_log_frequency_weights
+
+    return inverse_log_frequency_weights([max(2, int(c)) for c in counts])
+
+
+def resolve_class_weights(spec: str, data_root: str) -> tuple[float, ...] | None:
+    """The focal class weights of ``TrainConfig.class_weights`` (see there)."""
+    from tgsformer_core.classes import N_CLASSES
+
+    if spec in (None, "", "none"):
+        return None
+    if spec == "inverse_log":
+        return class_weights_from_counts(class_voxel_counts(data_root, "train"))
+    try:
+        ws = tuple(float(v) for v in str(spec).split(","))
+    except ValueError:
+        raise ValueError(f"class_weights: expected 'none', 'inverse_log' or {N_CLASSES} comma-separated numbers, got {spec!r}") from None
+    if len(ws) != N_CLASSES:
+        raise ValueError(f"class_weights: expected {N_CLASSES} numbers, got {len(ws)} in {spec!r}")
+    return ws
+
+
+PAPER_EPOCHS = {1: 10.0, 2: 5.0}
+"""Run lengths of the paper (supplementary): stage 1 10 epochs (Occ-ScanNet), stage 2 5 epochs."""
+
+
 def collate(dataset, indices: list[int]) -> dict[str, Any]:
     from tgsformer_core.data.occscannet import collate_frames
 
@@ -289,22 +425,50 @@ def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
     config_to_yaml(mcfg, out / "model_config.yaml")
 
 
+def _embodied_dataset(cfg: TrainConfig, image_hw):
+    from tgsformer_core.data.embodied import EmbodiedScanNetDataset
+
+    root = cfg.embodied_root or cfg.data_root
+    occ = None if cfg.embodied_root is None else cfg.data_root
+    return EmbodiedScanNetDataset(root, split="train", image_hw=tuple(image_hw), occscannet_root=occ, max_frames=cfg.max_scene_frames)
+
+
+def run_length(cfg: TrainConfig, n_items: int, info: DistInfo) -> int:
+    """Optimiser steps of the run: ``cfg.steps``, else epochs (default the paper's) x steps per
+    epoch (stage 1: frames / global batch; stage 2: frames per process)."""
+    if cfg.steps is not None:
+        if cfg.steps < 1:
+            raise ValueError(f"steps: expected >= 1, got {cfg.steps}")
+        return int(cfg.steps)
+    epochs = PAPER_EPOCHS[cfg.stage] if cfg.epochs is None else float(cfg.epochs)
+    if not epochs > 0:
+        raise ValueError(f"epochs: expected > 0, got {epochs}")
+    per_epoch = n_items // (cfg.batch_size * info.world_size) if cfg.stage == 1 else n_items // info.world_size
+    return max(1, int(round(epochs * per_epoch)))
+
+
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) one stage. Returns a summary (final losses, seconds, paths)."""
     from tgsformer_core.models.checkpoint import save_checkpoint
     from tgsformer_core.data.occscannet import OccScanNetDataset
 
+    if cfg.stage not in (1, 2):
+        raise ValueError(f"stage: expected 1 or 2, got {cfg.stage!r}")
+    if cfg.stage2_mode not in ("scenes", "windows"):
+        raise ValueError(f"stage2_mode: expected 'scenes' or 'windows', got {cfg.stage2_mode!r}")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     info = init_distributed(cfg.device)
     device = info.device
     out = Path(cfg.out_dir)
     random.seed(cfg.seed)
+    cw = resolve_class_weights(cfg.class_weights, cfg.data_root)
+    if cw is not None:
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_weights=cw))
+        if info.is_main:
+            log.info("focal class weights (%s): %s", cfg.class_weights, [round(w, 4) for w in cw])
     model, mcfg = build_model(cfg, device)
-    if cfg.stage == 2:
-        model.set_stage(2)
-    else:
-        model.set_stage(1)
+    model.set_stage(cfg.stage)
     base_lr = cfg.lr * (cfg.stage2_lr_mult if cfg.stage == 2 else 1.0)
     groups = model.param_groups(base_lr, cfg.weight_decay, backbone_lr_mult=cfg.backbone_lr_mult)
     groups = [g for g in groups if any(p.requires_grad for p in g["params"])]
@@ -313,12 +477,26 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         g["initial_lr"] = g["lr"]
     optimizer = torch.optim.AdamW(groups, lr=base_lr, weight_decay=cfg.weight_decay)
 
-    dataset = OccScanNetDataset(cfg.data_root, split="train", image_hw=tuple(mcfg.image_hw))
+    scenes_mode = cfg.stage == 2 and cfg.stage2_mode == "scenes"
+    if scenes_mode:
+        dataset = _embodied_dataset(cfg, mcfg.image_hw)
+        frame_counts = count_scene_frames(dataset)
+        # every process steps the same number of frames per epoch (DDP): the smallest share
+        n_items = epoch_frames(frame_counts, 0, cfg.seed, info) * info.world_size
+    else:
+        dataset = OccScanNetDataset(cfg.data_root, split="train", image_hw=tuple(mcfg.image_hw))
+        n_items = len(dataset)
+    total = run_length(cfg, n_items, info)
+    cfg = dataclasses.replace(cfg, steps=total)
     state_path = out / "train_state.safetensors"
+    memory_path = out / "train_memory.safetensors"
     start = 0
+    position = (0, 0, 0)
     if state_path.exists():
         header = load_training_state(state_path, model, optimizer, map_location=device)
         start = int(header["step"])
+        ex = header.get("extra", {}) or {}
+        position = (int(ex.get("epoch", 0)), int(ex.get("scene_pos", 0)), int(ex.get("frame_pos", 0)))
         if info.is_main:
             log.info("resumed %s at step %d", state_path, start)
     if info.is_main:
@@ -336,10 +514,19 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     trainable = [p for g in optimizer.param_groups for p in g["params"]]
 
     if cfg.stage == 1:
-        stream = ((e, idx, None) for e, idx in batch_stream(len(dataset), cfg.batch_size, cfg.seed, info, start))
+        stream = ((e, idx, None, None) for e, idx in batch_stream(len(dataset), cfg.batch_size, cfg.seed, info, start))
+    elif scenes_mode:
+        stream = ((e, None, fp == 0, (e, sp, fp, item)) for e, sp, fp, item in scene_stream(dataset, frame_counts, cfg.seed, info, position))
     else:
-        stream = _frames_of_windows(window_stream(dataset, cfg.window, cfg.seed, info, start))
+        stream = ((e, idx, new, None) for e, idx, new in _frames_of_windows(window_stream(dataset, cfg.window, cfg.seed, info, start)))
     memory = None
+    if scenes_mode and position[2] > 0:
+        if memory_path.exists():
+            from tgsformer_core.mapping.memory import GaussianMemory
+
+            memory = GaussianMemory.load(memory_path, device=device)
+        else:
+            log.warning("%s missing: resuming mid-scene with an empty memory", memory_path)
     bar = None
     if cfg.progress and info.is_main:
         from tqdm import tqdm
@@ -350,20 +537,25 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     last: dict[str, float] = {}
     step = start
     model.train()
-    if cfg.stage == 2:
-        model.set_stage(2)
+    model.set_stage(cfg.stage)
     end = cfg.steps if cfg.stop_after is None else min(cfg.steps, cfg.stop_after)
-    for epoch, indices, new_window in stream:
+    mem_sizes: list[int] = []
+    pos_next = position
+    for epoch, indices, new_seq, scene_item in stream:
         if step >= end:
             break
         set_lr(optimizer, lr_factor(step, cfg.steps, cfg.warmup_steps, cfg.min_lr_ratio))
-        batch = collate(dataset, indices)
+        if scene_item is not None:
+            e_, sp, fp, item = scene_item
+            batch = collate_scene_frame(item)
+        else:
+            batch = collate(dataset, indices)
         if cfg.augment:
             batch = augment_batch(batch, cfg.seed, step, info.rank)
         if cfg.stage == 1:
             terms = mono_loss(proxy, batch, cfg.loss, device)
         else:
-            if new_window or memory is None:
+            if new_seq or memory is None:
                 memory = model.new_memory()
             terms, _ = step_loss(proxy, memory, batch, cfg.loss, device)
         loss = terms["total"]
@@ -374,6 +566,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         gnorm = torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
         optimizer.step()
         step += 1
+        if memory is not None:
+            mem_sizes.append(len(memory))
+        if scene_item is not None:
+            pos_next = (e_, sp, fp + 1)
         for k, v in terms.items():
             running[k] = running.get(k, 0.0) + float(v.detach() if isinstance(v, Tensor) else v)
         running["_n"] = running.get("_n", 0.0) + 1
@@ -385,10 +581,18 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             last = {k: v / n for k, v in running.items()}
             running = {}
             if csv_log is not None:
-                csv_log.write({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], "grad_norm": float(gnorm), "time_s": round(time.perf_counter() - t0, 2), **{k.replace("/", "_"): round(v, 6) for k, v in last.items()}})
+                extra_cols = {"memory": mem_sizes[-1]} if cfg.stage == 2 and mem_sizes else {}
+                if scene_item is not None:
+                    extra_cols["scene_pos"], extra_cols["scene_frame"] = sp, fp
+                csv_log.write({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], "grad_norm": float(gnorm), "time_s": round(time.perf_counter() - t0, 2), **extra_cols, **{k.replace("/", "_"): round(v, 6) for k, v in last.items()}})
         if step % cfg.checkpoint_every == 0 or step == end:
             if info.is_main:
-                save_training_state(state_path, model, optimizer, step, extra={"epoch": epoch})
+                extra = {"epoch": epoch}
+                if scenes_mode:
+                    extra.update(epoch=pos_next[0], scene_pos=pos_next[1], frame_pos=pos_next[2])
+                    if memory is not None and pos_next[2] > 0:
+                        memory.save(memory_path)  # resuming mid-scene continues this memory
+                save_training_state(state_path, model, optimizer, step, extra=extra)
                 save_checkpoint(model, mcfg, out / "checkpoint", metadata={"step": step, "stage": cfg.stage})
                 plot_curves(out / "loss.csv", out / "loss.png", title=f"stage {cfg.stage}")
             if info.enabled:
@@ -397,13 +601,23 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         bar.close()
     seconds = time.perf_counter() - t0
     summary = {"steps": step, "seconds": round(seconds, 1), "last": last, "checkpoint": str(out / "checkpoint")}
+    if mem_sizes:
+        summary["max_memory_primitives"] = int(max(mem_sizes))
     if info.is_main:
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
     shutdown_distributed()
     return summary
 
 
+def collate_scene_frame(item: dict[str, Any]) -> dict[str, Any]:
+    """A batch of one from an embodied scene's frame dict (``mask_in_global`` left out)."""
+    from tgsformer_core.data.occscannet import collate_frames
+
+    return collate_frames([{k: v for k, v in item.items() if k != "mask_in_global"}])
+
+
 def _frames_of_windows(windows: Iterator[tuple[int, list[int]]]) -> Iterator[tuple[int, list[int], bool]]:
+    """``(epoch, [index], first frame of its window)`` of stage 2 'windows'."""
     for epoch, w in windows:
         for j, idx in enumerate(w):
             yield epoch, [idx], j == 0
@@ -422,10 +636,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=d.preset, help="model preset: tiny or paper")
     p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage 1 checkpoint)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="model config override, e.g. temporal.mode=single (YAML value)")
-    p.add_argument("--steps", type=int, default=d.steps, help="length of the run (and of its lr schedule)")
+    p.add_argument("--steps", type=int, default=None, help="length of the run (and of its lr schedule) in optimiser steps; overrides --epochs (a budget deviation from the paper)")
+    p.add_argument("--epochs", type=float, default=None, help="length in passes over the train split (default: the paper's, 10 for stage 1, 5 for stage 2)")
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and exit after this step; rerun to resume")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--window", type=int, default=d.window)
+    p.add_argument("--stage2-mode", choices=("scenes", "windows"), default=d.stage2_mode, help="stage 2: EmbodiedOcc-ScanNet scenes with one memory per scene (paper) or Temporal-Occ-ScanNet windows (a fresh memory each)")
+    p.add_argument("--embodied-data", dest="embodied_root", default=None, help="stage 2 scenes: EmbodiedOcc-ScanNet root (default: --data, which then holds occscannet/ and scene_occ/)")
+    p.add_argument("--max-scene-frames", type=int, default=None, help="stage 2 scenes: at most this many frames per scene (default: all)")
+    p.add_argument("--window", type=int, default=d.window, help="stage 2 windows: frames per window")
     p.add_argument("--lr", type=float, default=d.lr)
     p.add_argument("--warmup", dest="warmup_steps", type=int, default=d.warmup_steps)
     p.add_argument("--grad-clip", type=float, default=d.grad_clip)
@@ -438,6 +656,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads per process (0 = default)")
     p.add_argument("--backbone-lr-mult", type=float, default=d.backbone_lr_mult, help="0.1 for a pretrained backbone; 1.0 when it trains from scratch")
     p.add_argument("--stage2-lr-mult", type=float, default=d.stage2_lr_mult, help="stage 2: lr multiplier of the DTE (paper: 0.1)")
+    p.add_argument("--class-weights", default=d.class_weights, help="focal class weights: none (paper), inverse_log (1/ln(voxel count) over the train split, prior art) or 12 comma-separated numbers")
+    p.add_argument("--print-class-weights", action="store_true", help="print the train split's class voxel counts and inverse-log weights as JSON and exit")
+    p.add_argument("--focal-alpha", type=float, default=None, help="focal alpha (default 1.0: lambda1=100 as the paper writes it; 0.25 is the prior art's code)")
     p.add_argument("--config", default=None, help="YAML file with TrainConfig fields (CLI flags win)")
     return p
 
@@ -458,13 +679,25 @@ def main(argv: list[str] | None = None) -> int:
     base: dict[str, Any] = {}
     if args.config:
         base = yaml.safe_load(Path(args.config).read_text()) or {}
-    kw = {**base, **{k: v for k, v in vars(args).items() if k not in ("config", "set")}}
+    kw = {**base, **{k: v for k, v in vars(args).items() if k not in ("config", "set", "print_class_weights", "focal_alpha")}}
     kw["model_overrides"] = {**base.get("model_overrides", {}), **parse_overrides(args.set)}
-    if isinstance(kw.get("loss"), dict):
-        kw["loss"] = LossConfig(**kw["loss"])
+    loss_kw = dict(kw.get("loss") or {}) if isinstance(kw.get("loss"), dict) else {}
+    if args.focal_alpha is not None:
+        loss_kw["focal_alpha"] = args.focal_alpha
+    if isinstance(kw.get("loss"), LossConfig):
+        kw["loss"] = dataclasses.replace(kw["loss"], **loss_kw)
+    else:
+        kw["loss"] = LossConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in loss_kw.items()})
     if not Path(kw["data_root"]).exists():
         print(f"tgsformer train: dataset root {kw['data_root']} does not exist (generate one with 'tgsformer generate')", file=sys.stderr)
         return 2
+    if args.print_class_weights:
+        from tgsformer_core.classes import CLASS_NAMES
+
+        counts = class_voxel_counts(kw["data_root"], "train")
+        weights = class_weights_from_counts(counts)
+        print(json.dumps({"data": kw["data_root"], "split": "train", "classes": list(CLASS_NAMES), "voxel_counts": counts, "inverse_log_weights": [round(w, 6) for w in weights]}, indent=2))
+        return 0
     summary = train(TrainConfig(**kw))
     print(json.dumps(summary, indent=2))
     return 0
