@@ -82,7 +82,7 @@ def prefill(memory, n: int, feature_dim: int, seed: int = 0) -> None:
 def bench(preset: str, frames: int, memory_size: int, overrides: dict | None = None) -> list[dict]:
     cfg = apply_overrides(load_preset(preset), overrides or {})
     if preset == "paper":  # random Depth-Anything weights predict ~10 m: keep those samples
-        cfg = apply_overrides(cfg, {"lifter.max_depth_m": 20.0})
+        cfg = apply_overrides(cfg, {"lifter.max_depth_m": 20.0, "allow_random_weights": True})  # timing only
     torch.manual_seed(0)
     t0 = time.perf_counter()
     model = TGSFormer(cfg).eval()

@@ -307,7 +307,7 @@ def test_ssc_loss_terms_weights_and_fov():
     cfg = LossConfig(class_weights=cw, sem_scal_weight=0.5)
     out = ssc_loss(probs, target, valid, cfg)
     all_vox = torch.ones_like(valid)
-    focal_fov = focal_loss(probs, target, valid, 2.0, 0.25, cw)
+    focal_fov = focal_loss(probs, target, valid, 2.0, 1.0, cw)
     torch.testing.assert_close(out["focal"], 100.0 * focal_fov)
     torch.testing.assert_close(out["lovasz"], 2.0 * lovasz_softmax(probs, target, all_vox))
     torch.testing.assert_close(out["geo_scal"], geo_scal_loss(probs, target, valid))
@@ -318,7 +318,7 @@ def test_ssc_loss_terms_weights_and_fov():
     # Lovasz ignores the fov mask; without restrict_to_fov nothing does.
     out_all = ssc_loss(probs, target, valid, LossConfig(class_weights=cw, restrict_to_fov=False))
     torch.testing.assert_close(out_all["lovasz"], out["lovasz"])
-    focal_all = focal_loss(probs, target, all_vox, 2.0, 0.25, cw)
+    focal_all = focal_loss(probs, target, all_vox, 2.0, 1.0, cw)
     torch.testing.assert_close(out_all["focal"], 100.0 * focal_all)
     assert not torch.allclose(out_all["focal"], out["focal"])
     # default: sem_scal off
@@ -385,7 +385,7 @@ def test_multi_stage_loss_uses_only_configured_stages():
     mk = lambda: torch.softmax(torch.randn(*shape, C, generator=g), -1)  # noqa: E731
     nan = torch.full((*shape, C), float("nan"))  # an unsupervised stage must never be read
     stages = {"gse0": nan, "gse1": mk(), "gse2": mk(), "dte": mk()}
-    cfg = LossConfig()  # ("gse1", "dte")
+    cfg = LossConfig(supervised_stages=("gse1", "dte"))
     out = multi_stage_loss(stages, target, valid, cfg)
     l1 = ssc_loss(stages["gse1"], target, valid, cfg)["total"]
     l2 = ssc_loss(stages["dte"], target, valid, cfg)["total"]
@@ -409,9 +409,25 @@ def test_multi_stage_loss_missing_stage_is_named():
     probs = torch.softmax(torch.randn(3, 3, C), -1)
     target = torch.zeros(3, 3, dtype=torch.long)
     with pytest.raises(ValueError, match="dte"):
-        multi_stage_loss({"gse1": probs}, target, None, LossConfig())
+        multi_stage_loss({"gse2": probs}, target, None, LossConfig())
 
 
 def test_inverse_log_frequency_weights():
     w = inverse_log_frequency_weights([math.e**2, math.e**4])
     assert w == pytest.approx((0.5, 0.25))
+
+
+def test_loss_defaults_are_the_papers():
+    """lambda1 = 100 on the focal term as the paper writes it (no alpha hiding a factor 0.25),
+    lambda2 = 2, geo-scal 1, no sem-scal, Table 3's stages 1 and 2 (the second GSE output and
+    the DTE), no class weights."""
+    cfg = LossConfig()
+    assert (cfg.focal_weight, cfg.focal_alpha, cfg.lovasz_weight, cfg.geo_scal_weight, cfg.sem_scal_weight) == (100.0, 1.0, 2.0, 1.0, 0.0)
+    assert cfg.supervised_stages == ("gse2", "dte") and cfg.class_weights is None
+    # the effective focal scale is 100: ssc_loss's focal term is 100 x the plain focal loss
+    g = torch.Generator().manual_seed(0)
+    probs = torch.softmax(torch.randn(50, C, generator=g), -1)
+    target = torch.randint(0, C, (50,), generator=g)
+    valid = torch.ones(50, dtype=torch.bool)
+    plain = focal_loss(probs, target, valid, gamma=2.0, alpha=1.0)
+    torch.testing.assert_close(ssc_loss(probs, target, valid, cfg)["focal"], 100.0 * plain)

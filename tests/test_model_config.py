@@ -24,7 +24,7 @@ def test_presets_load_with_paper_values():
     assert (p.image_encoder.backbone, p.image_encoder.width_coefficient, p.image_encoder.depth_coefficient) == ("efficientnet", 2.0, 3.1)
     assert p.image_encoder.lr_mult == 0.1
     assert p.depth_prior.source == "depth_anything" and p.depth_prior.vit_hidden_size == 768 and p.depth_prior.max_depth_m == 20.0
-    assert p.lifter.grid_hw == (30, 40) and p.encoder_block.n_blocks == 3
+    assert p.lifter.grid_hw == (30, 40) and p.encoder_block.n_blocks == 2  # Table 3: GSE outputs 0, 1
     assert (p.temporal.mode, p.temporal.modulation) == ("dual", "v+a")
     assert (p.fusion.voxel_size_m, p.fusion.temperature, p.fusion.p, p.fusion.h_max) == (0.12, 0.2, 3.0, 3.0)
     t = load_preset("tiny")
@@ -103,3 +103,22 @@ def test_every_field_is_documented():
             i = body.index(f"    {f.name}:")
             nxt = body[i:].splitlines()[1].strip()
             assert nxt.startswith('"""'), f"{cls.__name__}.{f.name} lacks a docstring"
+
+
+def test_paper_preset_refuses_random_pretrained_parts():
+    from tgsformer_core.models import TGSFormer
+
+    cfg = load_preset("paper")
+    assert cfg.allow_random_weights is False
+    assert cfg.random_pretrained_parts() == ["image_encoder.pretrained_path", "depth_prior.local_path"]
+    with pytest.raises(ConfigError, match=r"depth_prior\.local_path is null") as e:
+        TGSFormer(cfg)
+    assert "image_encoder.pretrained_path is null" in str(e.value) and "allow_random_weights" in str(e.value)
+    # one part given, the other still random: the message names only the missing one
+    half = apply_overrides(cfg, {"image_encoder.pretrained_path": "/nowhere/b7.safetensors"})
+    assert half.random_pretrained_parts() == ["depth_prior.local_path"]
+    with pytest.raises(ConfigError, match="depth_prior.local_path") as e:
+        half.check_pretrained_weights()
+    assert "image_encoder.pretrained_path is null" not in str(e.value)
+    apply_overrides(cfg, {"allow_random_weights": True}).check_pretrained_weights()  # allowed on purpose
+    load_preset("tiny").check_pretrained_weights()  # no pretrained parts: nothing to refuse

@@ -13,7 +13,7 @@ def test_paper_preset_runs_one_frame():
     torch.manual_seed(0)
     # random Depth-Anything weights predict ~10 m everywhere: widen the lifter's depth range so
     # that the GSE / DTE see a realistic number of Gaussians
-    cfg = apply_overrides(load_preset("paper"), {"lifter.max_depth_m": 20.0})
+    cfg = apply_overrides(load_preset("paper"), {"lifter.max_depth_m": 20.0, "allow_random_weights": True})
     model = TGSFormer(cfg).eval()
     counts = model.parameter_counts()
     assert 55e6 < counts["image_encoder"] < 70e6  # EfficientNet-B7 features (~64M) + FPN
@@ -27,7 +27,7 @@ def test_paper_preset_runs_one_frame():
     assert seen == [[(1, 96, 120, 160), (1, 96, 60, 80), (1, 96, 30, 40), (1, 96, 15, 20)]]
     assert out.depth_m.shape == (1, 1, 480, 640)
     stages = out.stages[0]
-    assert list(stages) == ["gse1", "gse2", "gse3", "dte"]
+    assert list(stages) == ["gse1", "gse2", "dte"]  # Table 3: GSE outputs 0, 1 and the DTE
     n = len(stages["gse1"])
-    assert 0 < n <= 1200 and stages["gse3"].features.shape == (n, 96)
+    assert 0 < n <= 1200 and stages["gse2"].features.shape == (n, 96)
     assert 0 < len(stages["dte"]) <= n

@@ -178,8 +178,10 @@ class LifterConfig:
 class EncoderBlockConfig:
     """Gaussian encoder (GSE) blocks, GaussianFormer style (the paper is silent on the details)."""
 
-    n_blocks: int = 3
-    """Number of GSE blocks (paper: 3; outputs 'gse1'..'gse{n}')."""
+    n_blocks: int = 2
+    """Number of GSE blocks (outputs 'gse1'..'gse{n}'). The paper's text does not state it; its
+    Table 3 ("supervising the outputs of the GSE (0, 1) and DTE (2)") names two GSE outputs, so 2
+    (paper stage 0 = 'gse1', stage 1 = 'gse2')."""
     sparse_voxel_m: float = 0.12
     """Self-encoding: voxel edge (camera-frame voxelisation) of the 27-neighbour sparse conv.
     At 3 m a 30x40 lifter grid on a 640-px image spaces samples ~0.08 m apart."""
@@ -229,7 +231,12 @@ class TemporalConfig:
     confidence_p: float = 3.0
     """Power-transform sharpness used by CCA (paper: 3)."""
     confidence_h_max: float = 3.0
-    """Entropy (nats) mapped to zero confidence in CCA (paper: 3)."""
+    """Entropy mapped to zero confidence in CCA (paper supplementary: 3). The entropy is in
+    **nats** (natural log, :func:`~tgsformer_core.geometry.confidence.semantic_entropy`); the
+    largest entropy of 11 semantic classes is ln 11 = 2.40 nats < 3, so the clip never binds and
+    ``C_sem = (1 - H / 3)^p`` stays above ``(1 - 2.40 / 3)^3 = 0.008``: even a uniform Gaussian
+    keeps a little weight. In bits (log2 11 = 3.46) the clip would bind; the paper does not name
+    the unit, nats is the natural reading of its Shannon entropy and what the code uses."""
     image_aggregation: bool = True
     """The temporal encoder keeps the GSE's deformable image aggregation (history Gaussians see
     the current image too). The paper says the DTE "augments the standard GSE structure" and then
@@ -265,7 +272,8 @@ class FusionConfig:
     p: float = 3.0
     """Power-transform sharpness of the CAVF confidence (paper: 3)."""
     h_max: float = 3.0
-    """Entropy (nats) mapped to zero CAVF confidence (paper: 3)."""
+    """Entropy mapped to zero CAVF confidence (paper supplementary: "H_max ... set to 3.0"), in
+    nats: never clips for 11 classes (ln 11 = 2.40 < 3), see ``TemporalConfig.confidence_h_max``."""
     confidence_transform: Literal["power", "sharp_sigmoid"] = "power"
     """Entropy-to-confidence mapping used by CAVF (paper: power; supplementary: sharp sigmoid)."""
     origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -348,9 +356,39 @@ class TGSFormerConfig:
     """Memory queries."""
     splat: SplatConfig = field(default_factory=SplatConfig)
     """Splatting."""
+    allow_random_weights: bool = False
+    """Build the pretrained parts (EfficientNet backbone without ``image_encoder.pretrained_path``,
+    Depth-Anything-V2 without ``depth_prior.local_path``) with random weights. Off: building such a
+    model fails naming the missing path (a random frozen depth network makes lifting meaningless
+    and no training can fix it). Tests and benchmarks of the architecture set it."""
+
+    def random_pretrained_parts(self) -> list[str]:
+        """Config keys of the pretrained parts that have no local weights (empty = none)."""
+        out = []
+        if self.image_encoder.backbone == "efficientnet" and not self.image_encoder.pretrained_path:
+            out.append("image_encoder.pretrained_path")
+        if self.depth_prior.source == "depth_anything" and not self.depth_prior.local_path:
+            out.append("depth_prior.local_path")
+        return out
+
+    def check_pretrained_weights(self) -> None:
+        """Raise :class:`ConfigError` if a pretrained part would be random and
+        ``allow_random_weights`` is off (see there)."""
+        missing = self.random_pretrained_parts()
+        if missing and not self.allow_random_weights:
+            what = {"image_encoder.pretrained_path": "EfficientNet-B7 backbone weights (a local *.safetensors)",
+                    "depth_prior.local_path": "Depth-Anything-V2 metric weights (a local folder with config.json + model.safetensors)"}
+            lines = "; ".join(f"{k} is null (expected the {what[k]})" for k in missing)
+            raise ConfigError(
+                f"TGSFormerConfig: pretrained parts would get random weights: {lines}. Set them "
+                f"(--set {missing[0]}=/path/...), or set allow_random_weights: true to build a random "
+                f"model on purpose (tests, benchmarks of the architecture)."
+            )
 
     def __post_init__(self) -> None:
         o = "TGSFormerConfig"
+        if not isinstance(self.allow_random_weights, bool):
+            raise ConfigError(f"{o}.allow_random_weights: expected a bool, got {self.allow_random_weights!r}")
         _choice(o, "variant", self.variant, VARIANTS)
         self.image_hw = _int_tuple(o, "image_hw", self.image_hw, 2)
         if not isinstance(self.embed_dim, int) or self.embed_dim <= 0:

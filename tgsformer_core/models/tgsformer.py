@@ -122,6 +122,8 @@ class TGSFormer(nn.Module):
         super().__init__()
         if not isinstance(cfg, TGSFormerConfig):
             raise ValueError(f"cfg: expected a TGSFormerConfig, got {type(cfg).__name__}")
+        if load_pretrained:
+            cfg.check_pretrained_weights()  # no silent random Depth-Anything / EfficientNet
         self.cfg = cfg
         E = cfg.embed_dim
         enc_cfg = cfg.image_encoder

@@ -35,29 +35,36 @@ class LossConfig:
     """Weights and options of the SSC objective (one config for the whole loss)."""
 
     focal_weight: float = 100.0
-    """lambda1: weight of the focal term (paper: 100)."""
+    """lambda1: weight of the focal term (paper, supplementary "Stage 1": lambda1 = 100)."""
     focal_gamma: float = 2.0
-    """Focusing exponent: a voxel's cross-entropy is scaled by ``(1 - p_t) ** gamma``."""
-    focal_alpha: float = 0.25
-    """Focal balancing factor. Multi-class (softmax) form: one scalar multiplying every voxel's
-    term, ``-alpha * w_t * (1 - p_t)^gamma * log p_t``; per-class balancing is the job of
-    ``class_weights`` (the binary ``alpha`` / ``1 - alpha`` split has no multi-class meaning).
-    With the defaults the effective focal scale is ``100 * 0.25 = 25``."""
+    """Focusing exponent: a voxel's cross-entropy is scaled by ``(1 - p_t) ** gamma`` (Lin et al.
+    2017 default; the paper does not state it, the prior art uses 2-2.5)."""
+    focal_alpha: float = 1.0
+    """Focal balancing factor, one scalar multiplying every voxel's term,
+    ``-alpha * w_t * (1 - p_t)^gamma * log p_t``. The paper writes ``lambda1 * L_focal`` with
+    lambda1 = 100 and no alpha, so the default is 1 (effective focal scale 100, the paper's).
+    Per-class balancing is the job of ``class_weights`` (the binary ``alpha`` / ``1 - alpha``
+    split has no multi-class meaning); 0.25 reproduces the prior art's code, where the
+    effective scale is ``100 * 0.25 = 25``."""
     lovasz_weight: float = 2.0
-    """lambda2: weight of the Lovasz-softmax term (paper: 2)."""
+    """lambda2: weight of the Lovasz-softmax term (paper, supplementary: lambda2 = 2)."""
     geo_scal_weight: float = 1.0
-    """Weight of MonoScene's geometric scene-class-affinity term (paper: 1)."""
+    """Weight of MonoScene's geometric scene-class-affinity term (paper eq. for L_ssc: 1, no
+    lambda)."""
     sem_scal_weight: float = 0.0
-    """Weight of MonoScene's semantic scene-class-affinity term (paper: off, 0)."""
+    """Weight of MonoScene's semantic scene-class-affinity term (paper: not in L_ssc, so 0)."""
     class_weights: tuple[float, ...] | None = None
     """Per-class focal weights ``w_c`` (length ``C``, >= 0), e.g. from
     :func:`inverse_log_frequency_weights`; ``None`` weighs all classes 1. The focal term is the
     weighted mean ``sum(w_t * l) / sum(w_t)`` over the selected voxels."""
     eps: float = 1e-6
     """Probabilities are clamped to ``[eps, 1]`` before logs; ratios in the scal terms too."""
-    supervised_stages: tuple[str, ...] = ("gse1", "dte")
-    """Names of the model stage outputs to supervise (paper ablation: GSE output 1 and the DTE
-    output are best). Stage weights follow the model's order (earliest first), not this order."""
+    supervised_stages: tuple[str, ...] = ("gse2", "dte")
+    """Names of the model stage outputs to supervise. The paper's Table 3 numbers the stages
+    0, 1 (the outputs of its two GSE blocks) and 2 (the DTE) and supervises stages 1 and 2 (best
+    embodied result); the model names its GSE outputs from 1 (``'gse1'`` = paper stage 0), so
+    paper stage 1 is ``'gse2'``, the last GSE output of a two-block model. Stage weights follow
+    the model's order (earliest first), not this order."""
     restrict_to_fov: bool = True
     """If true, focal / geo-scal / sem-scal only see voxels with ``valid`` (the camera-frustum
     mask) true; Lovasz always sees every non-ignored voxel (prior-art protocol). If false, every
