@@ -258,7 +258,10 @@ def test_render_outputs_and_depth_artifacts():
     assert 0.5 < valid.mean() < 1.0
     assert np.allclose(r.depth_m * 1000, np.round(r.depth_m * 1000), atol=1e-3)  # millimetres
     err = np.abs(r.depth_m[valid] - r.depth_clean_m[valid])
-    assert np.median(err) < 0.01 and err.max() < 0.1
+    from tgsformer_core.data._render import DepthModel
+
+    bound = 6 * DepthModel().noise_std_m(r.depth_clean_m[valid]) + 0.0006  # noise + mm rounding
+    assert np.median(err) < 0.02 and (err <= bound).all()
     assert set(np.unique(r.label)) <= set(range(1, 12))
 
 
@@ -293,3 +296,103 @@ def test_generate_dataset_rejects_bad_arguments(tmp_path):
         generate_dataset(tmp_path, 1, 0, frames_per_scene=0, progress=False)
     with pytest.raises(ValueError, match="n_train_scenes"):
         generate_dataset(tmp_path, -1, 0, progress=False)
+
+
+# ----------------------------------------------------------------------------- the richer world
+
+
+def test_every_room_shape_is_walled_voided_and_walkable():
+    from tgsformer_core.data._scene import ROOM_SHAPES, WALL
+
+    for k, shape in enumerate(ROOM_SHAPES):
+        room = build_room(scene_rng(11, "train", k), shape=shape)
+        assert room.shape == shape
+        dims = tuple(int(v) for v in np.round((room.grid_hi - room.grid_lo) / 0.08))
+        lab = voxelize_room(room, room.grid_lo, 0.08, dims)
+        if shape in ("L", "U"):
+            assert len(room.voids) == 1
+            x0, y0, x1, y1 = room.voids[0]
+            cx = room.grid_lo[0] + 0.08 * (np.arange(dims[0]) + 0.5)
+            cy = room.grid_lo[1] + 0.08 * (np.arange(dims[1]) + 0.5)
+            ix = (cx > x0 + 0.1) & (cx < x1 - 0.1)
+            iy = (cy > y0 + 0.1) & (cy < y1 - 0.1)
+            inside = lab[np.ix_(ix, iy, np.arange(dims[2]))]
+            assert (inside == 255).all()  # unknown behind the walls, not empty
+            assert (lab == WALL).sum() > 0
+        else:
+            assert room.voids == []
+        if shape == "two_rooms":  # a partition wall with a door: wall boxes of room height
+            walls = [b for b in range(len(room.boxes)) if room.boxes.label[b] == WALL]
+            assert len(walls) >= 2
+        poses = camera_trajectory(room, 12, np.random.default_rng(k), (0.9, 1.7), ("down", "level", "up"))
+        xy = np.array([T[:2, 3] for T in poses])
+        for x0, y0, x1, y1 in room.voids:
+            assert not ((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)).any()
+        if shape == "corridor":
+            assert min(room.hi[0] - room.lo[0], room.hi[1] - room.lo[1]) <= 2.4 + 1e-6
+
+
+def test_pitch_modes_look_up_and_level_and_see_the_ceiling():
+    from tgsformer_core.data._scene import CEILING
+
+    hw = (24, 32)
+    K = default_intrinsics(hw)
+    seen = {}
+    for mode in ("down", "level", "up"):
+        ceiling_frames, forward_z = 0, []
+        for i in range(3):
+            room = build_room(scene_rng(21, "train", i))
+            poses = camera_trajectory(room, 6, np.random.default_rng(i), (1.2, 1.6), (mode,))
+            for T in poses:
+                forward_z.append(T[2, 2])  # world z of the optical axis: > 0 looking up
+                t, box_id, normal, point, label, *_ = cast(room, T, K, hw)
+                ceiling_frames += bool((label == CEILING).any())
+        seen[mode] = (ceiling_frames, float(np.mean(forward_z)))
+    assert seen["down"][1] < -0.1 and abs(seen["level"][1]) < 0.2 and seen["up"][1] > 0.1, seen
+    assert seen["up"][0] == 18 and seen["up"][0] > seen["down"][0], seen  # looking up sees the ceiling
+
+
+def test_worlds_unseen_split_uses_settings_never_used_in_training():
+    from tgsformer_core.data.synthetic import world_config
+
+    tr, un = world_config("train"), world_config("unseen")
+    assert not set(tr.room_shapes) & set(un.room_shapes)
+    assert un.camera_height_m[1] < tr.camera_height_m[0]  # a disjoint, lower height band
+    with pytest.raises(ValueError, match="world"):
+        world_config("nowhere")
+
+
+def test_depth_noise_std_grows_with_z_squared():
+    from tgsformer_core.data._render import DepthModel, _depth_artifacts
+
+    model = DepthModel(speckle_prob=0.0, edge_drop_prob=0.0, ir_shadow=False)
+    hw = (100, 100)
+    D = np.zeros((*hw, 3), np.float32)
+    D[..., 2] = 1.0
+    normal = np.zeros((*hw, 3), np.float32)
+    normal[..., 2] = -1.0  # a wall facing the camera
+    label = np.full(hw, 3, np.uint8)
+    stds = []
+    for z in (1.0, 2.0, 4.0):
+        t = np.full(hw, z, np.float32)
+        out = _depth_artifacts(t, normal, D, label, model, np.random.default_rng(0))
+        assert (out > 0).all()
+        stds.append(float((out - z).std()))
+        assert stds[-1] == pytest.approx(float(model.noise_std_m(z)), rel=0.1)
+    # quadratic: doubling the distance multiplies the std by ~4 (the base term aside)
+    assert stds[1] / stds[0] == pytest.approx(4.0, rel=0.25) and stds[2] / stds[1] == pytest.approx(4.0, rel=0.15)
+    assert float(model.noise_std_m(2.0)) == pytest.approx(0.001 + 0.08 * 4 / (380 * 0.05))
+
+
+def test_ir_shadow_is_a_band_left_of_foreground_objects():
+    from tgsformer_core.data._render import ir_shadow_mask
+
+    z = np.full((4, 80), 3.0, np.float32)
+    z[:, 40:60] = 1.0  # a near object in front of a far wall
+    fx, b = 200.0, 0.05
+    m = ir_shadow_mask(z, fx, b)
+    width = fx * b * (1 / 1.0 - 1 / 3.0)  # disparity difference in pixels: 6.67
+    cols = np.nonzero(m[0])[0]
+    assert cols.min() == 40 - int(np.floor(width)) and cols.max() == 39  # left of the object only
+    assert not m[:, 40:].any()
+    assert not ir_shadow_mask(np.full((4, 80), 2.0, np.float32), fx, b).any()  # flat: no shadow

@@ -4,10 +4,13 @@ Each pixel's ray is ``d = R_world_cam @ ((u - cx) / fx, (v - cy) / fy, 1)``, so 
 ``t`` of a hit *is* its camera z-depth (the ScanNet depth convention). The room shell (floor,
 ceiling, walls, windows) is one slab exit per ray; furniture boxes are slab-tested only on the
 pixels of their projected bounding rectangle (near-plane clipped) and kept with a z-buffer.
-Shading is Lambertian with one point light and an ambient term; textures are procedural per box.
-Depth artefacts follow a structured-light sensor: millimetre quantisation, depth-dependent noise,
-missing returns (0) at grazing angles, on depth edges, on window panes, out of range and as
-sparse speckle.
+Shading is Lambertian with 1-3 point lights and an ambient term, a per-room white balance, a
+per-frame auto-exposure with jitter and lens vignetting; textures are procedural per box.
+Depth artefacts follow an active-stereo RGB-D camera (Intel RealSense D4xx-like, see
+:class:`DepthModel`): axial noise whose standard deviation grows with ``z^2``, millimetre
+quantisation, missing returns (0) at grazing angles, on depth edges (holes), in the IR shadow
+beside foreground objects (the second imager cannot see there), on window panes, out of range and
+as sparse speckle.
 """
 
 from __future__ import annotations
@@ -20,8 +23,10 @@ from tgsformer_core.data._scene import (
     CEILING,
     FLOOR,
     PATTERN_CHECKER,
+    PATTERN_GRAIN,
     PATTERN_NOISE,
     PATTERN_STRIPES,
+    PATTERN_TILES,
     WALL,
     WINDOW,
     Room,
@@ -32,20 +37,41 @@ NEAR_M: float = 0.05
 
 @dataclass
 class DepthModel:
-    """Sensor artefacts of the rendered depth."""
+    """Sensor artefacts of the rendered depth (defaults: an Intel RealSense D435-like camera).
+
+    Axial noise of a stereo depth camera: a disparity error of ``subpixel`` pixels at focal length
+    ``sensor_focal_px`` and baseline ``baseline_m`` gives a depth error
+    ``sigma(z) = noise_base_m + subpixel * z^2 / (sensor_focal_px * baseline_m)``
+    (0.08 px, 380 px at 640 x 480, 50 mm: 1.7 cm at 2 m, 6.7 cm at 4 m, within the D435's
+    "< 2 % at 2 m"). The noise is in the sensor's own pixels, so it does not depend on the
+    rendered resolution; the IR shadow (a geometric band beside foreground objects, ``baseline_m``
+    wide in the scene) is computed in rendered pixels.
+    """
 
     max_range_m: float = 8.0
     """Returns beyond this are missing (0)."""
     min_range_m: float = 0.2
-    noise_base_m: float = 0.0012
-    """Noise std ``base + quad * (z - 0.4)^2`` (Kinect-like axial noise model)."""
-    noise_quad_m: float = 0.0019
+    noise_base_m: float = 0.001
+    """Depth-independent part of the noise std (metres)."""
+    subpixel: float = 0.08
+    """Disparity noise of the stereo matcher (pixels, RealSense: 0.05-0.1)."""
+    sensor_focal_px: float = 380.0
+    """Depth imager focal length (pixels) the disparity noise refers to."""
+    baseline_m: float = 0.05
+    """Stereo baseline (metres): sets both the z^2 noise and the IR-shadow width."""
+    ir_shadow: bool = True
+    """Drop the pixels the second imager cannot see (left of foreground objects)."""
     grazing_cos: float = 0.2
     """Below this ``|cos(angle)|`` between ray and surface normal, returns start to drop."""
     edge_drop_prob: float = 0.7
     """Probability that a pixel on a depth discontinuity is missing."""
     speckle_prob: float = 0.001
     """Probability that any pixel is missing."""
+
+    def noise_std_m(self, z_m: np.ndarray) -> np.ndarray:
+        """Axial noise standard deviation (metres) at depth ``z_m`` (metres)."""
+        z = np.asarray(z_m, dtype=np.float64)
+        return self.noise_base_m + self.subpixel * z**2 / (self.sensor_focal_px * self.baseline_m)
 
 
 @dataclass
@@ -75,6 +101,13 @@ def _pattern(kind: int, scale: float, phase: np.ndarray, u: np.ndarray, v: np.nd
         return ((np.floor(u / scale + phase[0]) + np.floor(v / scale + phase[1])) % 2).astype(np.float32)
     if kind == PATTERN_STRIPES:
         return (np.sin(2 * np.pi * u / scale + phase[0]) > 0.3).astype(np.float32)
+    if kind == PATTERN_TILES:  # square tiles with dark grout lines
+        fu = (u / scale + phase[0]) % 1.0
+        fv = (v / scale + phase[1]) % 1.0
+        return ((np.minimum(fu, 1 - fu) < 0.04) | (np.minimum(fv, 1 - fv) < 0.04)).astype(np.float32)
+    if kind == PATTERN_GRAIN:  # wood-like grain: wavy bands along u
+        w = np.sin(2 * np.pi * (v / (0.15 * scale) + 0.6 * np.sin(2 * np.pi * u / scale + phase[0])) + phase[1])
+        return np.clip(0.5 + 0.45 * w, 0.0, 1.0).astype(np.float32)
     if kind == PATTERN_NOISE:
         n = (
             np.sin(2 * np.pi * u / scale + phase[0]) * np.sin(2 * np.pi * v / (0.7 * scale) + phase[1])
@@ -226,11 +259,23 @@ def _shade(room: Room, t, box_id, normal, point, label, shell_face, D, rects, rn
         w = _pattern(int(bx.pattern[b]), float(bx.pattern_scale[b]), bx.phase[b], u, v)[:, None]
         albedo[v0:v1, u0:u1][m] = (1 - w) * bx.color_a[b] + w * bx.color_b[b]
 
-    to_light = room.light_pos[None, None, :].astype(np.float32) - point
-    dist2 = (to_light**2).sum(-1)
-    lam = np.clip((normal * to_light).sum(-1) / np.sqrt(np.maximum(dist2, 1e-6)), 0.0, 1.0)
-    irradiance = room.ambient + (1 - room.ambient) * room.light_gain * lam / (1.0 + 0.08 * dist2)
-    rgb = albedo * irradiance[..., None] * room.exposure
+    lights = room.light_positions if room.light_positions is not None else room.light_pos[None]
+    gains = room.light_gains if room.light_gains is not None else np.array([room.light_gain])
+    direct = np.zeros((H, W), dtype=np.float32)
+    for lp, g in zip(lights, gains):
+        to_light = lp[None, None, :].astype(np.float32) - point
+        dist2 = (to_light**2).sum(-1)
+        lam = np.clip((normal * to_light).sum(-1) / np.sqrt(np.maximum(dist2, 1e-6)), 0.0, 1.0)
+        direct += np.float32(g) * lam / (1.0 + 0.08 * dist2)
+    irradiance = room.ambient + (1 - room.ambient) * direct
+    rgb = albedo * irradiance[..., None] * np.asarray(room.tint, dtype=np.float32)
+    # auto-exposure towards a mid-grey mean, imperfect (the room's bias and a per-frame jitter)
+    mean = float(rgb.mean()) + 1e-3
+    gain = np.clip((0.45 / mean) ** 0.7, 0.5, 2.5) * room.exposure * float(np.exp(rng.normal(0.0, 0.08)))
+    rgb = rgb * np.float32(gain)
+    yy, xx = np.mgrid[0:H, 0:W]
+    r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
+    rgb = rgb * (1.0 - 0.18 * r2 / 2.0)[..., None].astype(np.float32)  # vignetting
 
     win = label == WINDOW
     if win.any():
@@ -241,7 +286,20 @@ def _shade(room: Room, t, box_id, normal, point, label, shell_face, D, rects, rn
     return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def _depth_artifacts(t, normal, D, label, model: DepthModel, rng: np.random.Generator) -> np.ndarray:
+def ir_shadow_mask(z_m: np.ndarray, fx_px: float, baseline_m: float, max_shift_px: int = 64) -> np.ndarray:
+    """``[H, W] bool``: pixels of depth ``z_m`` (0 = none) that the second imager, ``baseline_m``
+    to the right, cannot see: pixel ``u`` is occluded when some ``u + s`` has a disparity at least
+    ``s`` pixels larger (a nearer surface covers it in the other view)."""
+    z = np.asarray(z_m, dtype=np.float32)
+    d = np.where(z > 0, np.float32(fx_px * baseline_m) / np.maximum(z, 1e-3), 0.0).astype(np.float32)
+    out = np.zeros(z.shape, dtype=bool)
+    S = int(min(max_shift_px, z.shape[1] - 1, np.ceil(float(d.max(initial=0.0)))))
+    for s in range(1, S + 1):
+        out[:, :-s] |= (d[:, s:] - d[:, :-s]) >= s
+    return out
+
+
+def _depth_artifacts(t, normal, D, label, model: DepthModel, rng: np.random.Generator, fx_px: float | None = None) -> np.ndarray:
     z = t.astype(np.float32).copy()
     keep = np.isfinite(z) & (label != WINDOW)
     ray = D / np.linalg.norm(D, axis=-1, keepdims=True)
@@ -259,7 +317,9 @@ def _depth_artifacts(t, normal, D, label, model: DepthModel, rng: np.random.Gene
     edge[:-1, :] |= dy
     keep &= ~(edge & (rng.random(z.shape) < model.edge_drop_prob))
     keep &= rng.random(z.shape) >= model.speckle_prob
-    sigma = model.noise_base_m + model.noise_quad_m * (zf - 0.4) ** 2
+    if model.ir_shadow and fx_px is not None:
+        keep &= ~ir_shadow_mask(zf, fx_px, model.baseline_m)
+    sigma = model.noise_std_m(zf).astype(np.float32)
     zn = zf + rng.normal(0.0, 1.0, z.shape).astype(np.float32) * sigma
     keep &= (zn >= model.min_range_m) & (zn <= model.max_range_m)
     out = np.where(keep, np.round(zn * 1000.0) / 1000.0, 0.0)
@@ -278,6 +338,6 @@ def render_frame(
     bufs = cast(room, T_world_cam, K, image_hw)
     t, box_id, normal, point, label, shell_face, D, rects = bufs
     rgb = _shade(room, *bufs, rng=rng)
-    depth = _depth_artifacts(t, normal, D, label, depth_model or DepthModel(), rng)
+    depth = _depth_artifacts(t, normal, D, label, depth_model or DepthModel(), rng, fx_px=float(K[0, 0]))
     clean = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
     return RenderOutput(rgb=rgb, depth_m=depth, depth_clean_m=clean, label=label)

@@ -37,7 +37,14 @@ PAINT_PRIORITY: dict[int, int] = {
 """Voxel overlap rule: a voxel inside several boxes takes the label with the highest priority
 (small things painted over the large things they rest on or in)."""
 
-PATTERN_PLAIN, PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE = range(4)
+PATTERN_PLAIN, PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE, PATTERN_TILES, PATTERN_GRAIN = range(6)
+
+ROOM_SHAPES: tuple[str, ...] = ("box", "L", "U", "corridor", "open_plan", "two_rooms")
+"""Floor plans :func:`build_room` draws: a rectangle; an L (one corner cut off) or U (a notch in
+one side), their cut-outs walled off and unknown (255) behind the walls; a corridor (1.4-2.4 m
+wide, 5-9 m long); an open plan (large, a partial divider wall, a kitchen counter with wall
+cupboards); two rooms joined by a door in a partition wall (each furnished, the other seen
+through the door)."""
 
 GRID_STEP_M: float = 0.08
 WALL_THICKNESS_M: float = 0.08
@@ -140,6 +147,18 @@ class Room:
     ambient: float
     exposure: float
     support_top: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    shape: str = "box"
+    """One of :data:`ROOM_SHAPES`."""
+    voids: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """World xy rectangles ``(x0, y0, x1, y1)`` inside ``lo..hi`` that are not part of the room
+    (the L / U cut-outs): walled off by WALL boxes on their border, unknown (255) in the ground
+    truth, never entered by the camera."""
+    light_positions: np.ndarray | None = None
+    """``[L, 3]`` world positions of all point lights (``light_pos`` is the first)."""
+    light_gains: np.ndarray | None = None
+    """``[L]`` gains of those lights."""
+    tint: np.ndarray = field(default_factory=lambda: np.ones(3))
+    """``[3]`` white-balance gains of the camera in this room (colour temperature of the light)."""
 
     @property
     def grid_lo(self) -> np.ndarray:
@@ -153,11 +172,14 @@ class Room:
         return self.hi + np.array([t, t, t])
 
     def footprints(self) -> np.ndarray:
-        """``[B, 4]`` world xy AABBs ``(xmin, ymin, xmax, ymax)`` of the furniture boxes."""
-        out = np.zeros((len(self.boxes), 4))
+        """``[B + V, 4]`` world xy AABBs ``(xmin, ymin, xmax, ymax)`` of the furniture boxes
+        (floor standing or hanging: everything the camera must not walk through) and the voids."""
+        out = np.zeros((len(self.boxes) + len(self.voids), 4))
         for b in range(len(self.boxes)):
             c = self.boxes.corners(b)
             out[b] = (c[:, 0].min(), c[:, 1].min(), c[:, 0].max(), c[:, 1].max())
+        for k, v in enumerate(self.voids):
+            out[len(self.boxes) + k] = v
         return out
 
 
@@ -181,7 +203,7 @@ def _jitter_color(rng: np.random.Generator, base) -> np.ndarray:
     return np.clip(c, 0.02, 1.0)
 
 
-def _style(rng: np.random.Generator, base, patterns=(0, 1, 2, 3), scale=(0.05, 0.4)) -> dict:
+def _style(rng: np.random.Generator, base, patterns=(0, 1, 2, 3, 4, 5), scale=(0.05, 0.4)) -> dict:
     a = _jitter_color(rng, base)
     b = np.clip(a * rng.uniform(0.55, 0.9) + rng.normal(0, 0.03, 3), 0.0, 1.0)
     return dict(
@@ -312,6 +334,83 @@ def _wall_tv(rng) -> tuple[list[dict], float, float]:
     return [_part((0, 0.03, zc), (tw / 2, 0.03, th / 2), TVS, _class_style(rng, TVS))], tw, 0.06
 
 
+def _stool(rng) -> tuple[list[dict], float, float]:
+    r, hs = rng.uniform(0.15, 0.22), rng.uniform(0.45, 0.75)
+    s = _class_style(rng, CHAIR)
+    return [_part((0, 0, hs - 0.025), (r, r, 0.025), CHAIR, s), _part((0, 0, (hs - 0.05) / 2), (0.03, 0.03, (hs - 0.05) / 2), CHAIR, s),
+            _part((0, 0, 0.02), (r * 0.9, r * 0.9, 0.02), CHAIR, s)], 2 * r, 2 * r
+
+
+def _office_chair(rng) -> tuple[list[dict], float, float]:
+    parts, W, D = _chair(rng)
+    s = {k: parts[0][k] for k in ("color_a", "color_b", "pattern", "pattern_scale", "phase")}
+    hs = parts[0]["center"][2]
+    for sx in (-1, 1):  # armrests
+        parts.append(_part((sx * (W / 2 - 0.02), 0, hs + 0.12), (0.02, D / 2 - 0.05, 0.02), CHAIR, s))
+        parts.append(_part((sx * (W / 2 - 0.02), 0.05, hs + 0.06), (0.015, 0.015, 0.06), CHAIR, s))
+    return parts, W, D
+
+
+def _floor_lamp(rng) -> tuple[list[dict], float, float]:
+    h = rng.uniform(1.3, 1.8)
+    s = _class_style(rng, OBJECTS)
+    shade = _style(rng, (0.95, 0.9, 0.8), patterns=(PATTERN_PLAIN,))
+    return [_part((0, 0, 0.015), (0.15, 0.15, 0.015), OBJECTS, s), _part((0, 0, h / 2), (0.015, 0.015, h / 2), OBJECTS, s),
+            _part((0, 0, h + 0.1), (0.2, 0.2, 0.13), OBJECTS, shade)], 0.4, 0.4
+
+
+def _plant(rng) -> tuple[list[dict], float, float]:
+    pot_r, pot_h = rng.uniform(0.12, 0.25), rng.uniform(0.2, 0.4)
+    pot = _style(rng, (0.6, 0.35, 0.25), patterns=(PATTERN_PLAIN, PATTERN_STRIPES))
+    leaf = _style(rng, (0.2, 0.5, 0.2), patterns=(PATTERN_NOISE,), scale=(0.05, 0.15))
+    parts = [_part((0, 0, pot_h / 2), (pot_r, pot_r, pot_h / 2), OBJECTS, pot)]
+    z = pot_h
+    for _ in range(int(rng.integers(2, 4))):  # stacked, shrinking foliage blocks, each rotated
+        r = pot_r * rng.uniform(1.0, 1.8)
+        hh = rng.uniform(0.12, 0.3)
+        parts.append(_part((rng.normal(0, 0.03), rng.normal(0, 0.03), z + hh), (r, r * rng.uniform(0.7, 1.0), hh), OBJECTS, leaf) | {"yaw_local": rng.uniform(0, np.pi)})
+        z += 1.5 * hh
+    return parts, 2 * pot_r * 1.8, 2 * pot_r * 1.8
+
+
+def _desk_monitor(rng, Ht: float, D: float) -> list[dict]:
+    """A monitor (TVS) with a stand and a keyboard (OBJECTS) on a desk top at ``Ht``."""
+    mw = rng.uniform(0.45, 0.7)
+    mh = mw * 0.6
+    s = _class_style(rng, TVS)
+    return [_part((0, -D / 4, Ht + 0.1 + mh / 2), (mw / 2, 0.025, mh / 2), TVS, s), _part((0, -D / 4, Ht + 0.05), (0.03, 0.03, 0.05), TVS, s),
+            _part((0, D / 8, Ht + 0.012), (0.22, 0.07, 0.012), OBJECTS, _class_style(rng, OBJECTS))]
+
+
+def _counter(rng, W: float, H_room: float) -> tuple[list[dict], float, float]:
+    """Kitchen counter (FURNITURE) with a sink / appliances (OBJECTS) and wall cupboards up to
+    near the ceiling (FURNITURE, seen when the camera looks up)."""
+    D = rng.uniform(0.55, 0.65)
+    s = _class_style(rng, FURNITURE)
+    parts = [_part((0, D / 2, 0.45), (W / 2, D / 2, 0.45), FURNITURE, s)]
+    for _ in range(int(rng.integers(1, 4))):
+        w, h = rng.uniform(0.15, 0.45), rng.uniform(0.1, 0.4)
+        x = rng.uniform(-W / 2 + w, W / 2 - w)
+        parts.append(_part((x, D / 2, 0.9 + h / 2), (w / 2, min(D / 2 - 0.05, 0.2), h / 2), OBJECTS, _class_style(rng, OBJECTS)))
+    top = min(H_room - 0.05, 2.3)
+    bottom = 1.5
+    if top - bottom > 0.3:
+        parts.append(_part((0, 0.18, (top + bottom) / 2), (W / 2, 0.18, (top - bottom) / 2), FURNITURE, s))
+    return parts, W, D
+
+
+def _wall_picture(rng) -> tuple[list[dict], float, float]:
+    w, h = rng.uniform(0.3, 1.0), rng.uniform(0.3, 0.8)
+    return [_part((0, 0.015, rng.uniform(1.3, 1.8)), (w / 2, 0.015, h / 2), OBJECTS, _class_style(rng, OBJECTS))], w, 0.03
+
+
+def _ceiling_lamp(rng, H: float) -> list[dict]:
+    """A pendant (OBJECTS) hanging from the ceiling, local xy origin."""
+    drop = rng.uniform(0.3, 0.7)
+    s = _style(rng, (0.9, 0.9, 0.85), patterns=(PATTERN_PLAIN,))
+    return [_part((0, 0, H - drop / 2), (0.01, 0.01, drop / 2), OBJECTS, s), _part((0, 0, H - drop - 0.08), (0.18, 0.18, 0.08), OBJECTS, s)]
+
+
 # ---------------------------------------------------------------------------------------------
 # placement
 
@@ -353,7 +452,7 @@ class _Placer:
             c = p["center"]
             xy = _rot(yaw, c[:2]) + anchor_xy
             q["center"] = np.array([xy[0], xy[1], c[2]])
-            q["yaw"] = float(yaw)
+            q["yaw"] = float(yaw) + float(q.pop("yaw_local", 0.0))
             out.append(q)
         return out, rect
 
@@ -486,93 +585,247 @@ def _snap(x: float) -> float:
     return round(x / GRID_STEP_M) * GRID_STEP_M
 
 
+def _wall_part(x0: float, y0: float, x1: float, y1: float, z0: float, z1: float, style: dict) -> dict:
+    """An axis-aligned WALL box over the world xy rectangle and height range."""
+    return _part(((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2), WALL, wall_style_copy(style)) | {"yaw": 0.0}
+
+
+def wall_style_copy(style: dict) -> dict:
+    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in style.items()}
+
+
+def _wall_with_door(axis: int, at: float, span: tuple[float, float], door: tuple[float, float], H: float, door_h: float, style: dict) -> list[dict]:
+    """A full-height partition wall across the room at ``x = at`` (axis 0) or ``y = at`` (axis 1),
+    ``span`` along the other axis, with a door opening ``door = (a0, a1)`` up to ``door_h``."""
+    t = WALL_THICKNESS_M
+    segs = [(span[0], door[0], 0.0, H), (door[1], span[1], 0.0, H), (door[0], door[1], door_h, H)]
+    out = []
+    for a0, a1, z0, z1 in segs:
+        if a1 - a0 < 1e-6 or z1 - z0 < 1e-6:
+            continue
+        if axis == 0:
+            out.append(_wall_part(at - t / 2, a0, at + t / 2, a1, z0, z1, style))
+        else:
+            out.append(_wall_part(a0, at - t / 2, a1, at + t / 2, z0, z1, style))
+    return out
+
+
+def _cut_out(rng, lo, hi, shape: str) -> tuple[float, float, float, float]:
+    """The void rectangle of an L (a corner) or U (a notch in the middle of one side)."""
+    Lx, Ly = hi[0] - lo[0], hi[1] - lo[1]
+    cx = _snap(rng.uniform(0.35, 0.55) * Lx)
+    cy = _snap(rng.uniform(0.35, 0.55) * Ly)
+    if shape == "L":
+        sx, sy = int(rng.integers(2)), int(rng.integers(2))
+        x0, x1 = (lo[0], lo[0] + cx) if sx == 0 else (hi[0] - cx, hi[0])
+        y0, y1 = (lo[1], lo[1] + cy) if sy == 0 else (hi[1] - cy, hi[1])
+        return (x0, y0, x1, y1)
+    # U: a notch of width ~1/3 of one side, from that side inwards
+    if rng.random() < 0.5:
+        w = _snap(Lx / 3)
+        x0 = _snap(lo[0] + (Lx - w) / 2)
+        return (x0, lo[1], x0 + w, lo[1] + cy) if rng.random() < 0.5 else (x0, hi[1] - cy, x0 + w, hi[1])
+    w = _snap(Ly / 3)
+    y0 = _snap(lo[1] + (Ly - w) / 2)
+    return (lo[0], y0, lo[0] + cx, y0 + w) if rng.random() < 0.5 else (hi[0] - cx, y0, hi[0], y0 + w)
+
+
+def _void_walls(void, lo, hi, H, style) -> list[dict]:
+    """WALL boxes along the void's borders that face the room (not the room's outer walls)."""
+    t = WALL_THICKNESS_M
+    x0, y0, x1, y1 = void
+    out = []
+    if x0 > lo[0] + 1e-6:
+        out.append(_wall_part(x0, y0, x0 + t, y1, 0.0, H, style))
+    if x1 < hi[0] - 1e-6:
+        out.append(_wall_part(x1 - t, y0, x1, y1, 0.0, H, style))
+    if y0 > lo[1] + 1e-6:
+        out.append(_wall_part(x0, y0, x1, y0 + t, 0.0, H, style))
+    if y1 < hi[1] - 1e-6:
+        out.append(_wall_part(x0, y1 - t, x1, y1, 0.0, H, style))
+    return out
+
+
+def _in_voids(x: float, y: float, voids) -> bool:
+    return any(v[0] - 0.1 <= x <= v[2] + 0.1 and v[1] - 0.1 <= y <= v[3] + 0.1 for v in voids)
+
+
 def build_room(
     rng: np.random.Generator,
     size_xy_m: tuple[float, float] = (3.0, 7.0),
     height_m: tuple[float, float] = (2.4, 3.0),
+    shape: str = "box",
 ) -> Room:
-    """Sample one furnished room (see the module docstring)."""
-    Lx = _snap(rng.uniform(*size_xy_m))
-    Ly = _snap(rng.uniform(*size_xy_m))
+    """Sample one furnished room of floor plan ``shape`` (one of :data:`ROOM_SHAPES`)."""
+    if shape not in ROOM_SHAPES:
+        raise ValueError(f"shape: expected one of {ROOM_SHAPES}, got {shape!r}")
+    if shape == "corridor":
+        Lx, Ly = _snap(rng.uniform(1.4, 2.4)), _snap(rng.uniform(5.0, 9.0))
+        if rng.random() < 0.5:
+            Lx, Ly = Ly, Lx
+    elif shape == "open_plan":
+        Lx, Ly = _snap(rng.uniform(6.0, 9.5)), _snap(rng.uniform(5.0, 8.0))
+    elif shape in ("L", "U", "two_rooms"):
+        Lx, Ly = _snap(rng.uniform(max(4.5, size_xy_m[0]), max(8.0, size_xy_m[1]))), _snap(rng.uniform(max(4.0, size_xy_m[0]), max(7.0, size_xy_m[1])))
+    else:
+        Lx = _snap(rng.uniform(*size_xy_m))
+        Ly = _snap(rng.uniform(*size_xy_m))
     H = _snap(rng.uniform(*height_m))
     x0 = GRID_STEP_M * int(rng.integers(-25, 26))
     y0 = GRID_STEP_M * int(rng.integers(-25, 26))
     lo = np.array([x0, y0, 0.0])
     hi = np.array([x0 + Lx, y0 + Ly, H])
 
-    # windows: 1-3 openings, never overlapping on one wall
+    wood = [(0.55, 0.38, 0.22), (0.7, 0.55, 0.38), (0.45, 0.3, 0.18), (0.6, 0.6, 0.58), (0.35, 0.35, 0.38), (0.85, 0.85, 0.82)]
+    walls = [(0.9, 0.9, 0.87), (0.85, 0.82, 0.75), (0.75, 0.82, 0.85), (0.88, 0.8, 0.8), (0.8, 0.85, 0.78), (0.6, 0.62, 0.65), (0.95, 0.93, 0.85)]
+    floor_style = _style(rng, wood[int(rng.integers(len(wood)))], patterns=(PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE, PATTERN_TILES, PATTERN_GRAIN), scale=(0.15, 0.6))
+    wall_style = _style(rng, walls[int(rng.integers(len(walls)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_STRIPES, PATTERN_TILES), scale=(0.2, 1.0))
+    wall_style["color_b"] = np.clip(wall_style["color_a"] * rng.uniform(0.85, 0.95), 0, 1)
+    ceil_style = _style(rng, (0.95, 0.95, 0.94), patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_TILES), scale=(0.3, 1.0))
+    ceil_style["color_b"] = np.clip(ceil_style["color_a"] * 0.93, 0, 1)
+
+    # floor plan: voids (L / U), interior walls (void borders, partition with a door, divider)
+    voids: list[tuple[float, float, float, float]] = []
+    inner: list[dict] = []
+    if shape in ("L", "U"):
+        voids.append(_cut_out(rng, lo, hi, shape))
+        inner += _void_walls(voids[0], lo, hi, H, wall_style)
+    elif shape == "two_rooms":
+        axis = 0 if Lx >= Ly else 1
+        a_lo, a_hi = lo[axis], hi[axis]
+        at = _snap(rng.uniform(a_lo + 0.4 * (a_hi - a_lo), a_lo + 0.6 * (a_hi - a_lo)))
+        o = 1 - axis
+        dw = rng.uniform(0.8, 1.2)
+        d0 = _snap(rng.uniform(lo[o] + 0.4, hi[o] - 0.4 - dw))
+        inner += _wall_with_door(axis, at, (lo[o], hi[o]), (d0, d0 + _snap(dw)), H, min(H - 0.2, rng.uniform(2.0, 2.2)), wall_style)
+    elif shape == "open_plan" and rng.random() < 0.8:
+        axis = int(rng.integers(2))
+        o = 1 - axis
+        at = _snap(rng.uniform(lo[axis] + 0.35 * (hi[axis] - lo[axis]), lo[axis] + 0.65 * (hi[axis] - lo[axis])))
+        frac = rng.uniform(0.3, 0.55)
+        if rng.random() < 0.5:
+            span = (lo[o], _snap(lo[o] + frac * (hi[o] - lo[o])))
+        else:
+            span = (_snap(hi[o] - frac * (hi[o] - lo[o])), hi[o])
+        inner += _wall_with_door(axis, at, span, (span[1], span[1]), H, H, wall_style)
+
+    # windows: 1-3 openings in the outer walls, never overlapping on one wall nor on a void
     windows: list[Window] = []
-    for _ in range(int(rng.integers(1, 4))):
+    for _ in range(int(rng.integers(1, 4 if shape != "open_plan" else 6))):
         wall = int(rng.integers(4))
         span0, span1 = (lo[1], hi[1]) if wall in (0, 1) else (lo[0], hi[0])
         width = rng.uniform(0.8, 2.0)
         if span1 - span0 < width + 0.8:
             continue
         a0 = rng.uniform(span0 + 0.3, span1 - 0.3 - width)
-        sill = rng.uniform(0.6, 1.0)
+        sill = rng.uniform(0.5, 1.0)
         top = min(H - 0.2, sill + rng.uniform(1.0, 1.6))
         if any(w.wall == wall and a0 < w.a1 + 0.2 and w.a0 < a0 + width + 0.2 for w in windows):
             continue
+        fixed = {0: lo[0], 1: hi[0], 2: lo[1], 3: hi[1]}[wall]
+        ends = [(fixed, a0), (fixed, a0 + width)] if wall in (0, 1) else [(a0, fixed), (a0 + width, fixed)]
+        ends.append(((ends[0][0] + ends[1][0]) / 2, (ends[0][1] + ends[1][1]) / 2))
+        if any(_in_voids(x, y, voids) for x, y in ends) or any(_in_voids(x, y, [_part_rect(p)]) for p in inner for x, y in ends):
+            continue
         windows.append(Window(wall, a0, a0 + width, sill, top))
 
-    wood = [(0.55, 0.38, 0.22), (0.7, 0.55, 0.38), (0.45, 0.3, 0.18), (0.6, 0.6, 0.58), (0.35, 0.35, 0.38)]
-    walls = [(0.9, 0.9, 0.87), (0.85, 0.82, 0.75), (0.75, 0.82, 0.85), (0.88, 0.8, 0.8), (0.8, 0.85, 0.78)]
-    floor_style = _style(rng, wood[int(rng.integers(len(wood)))], patterns=(PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE), scale=(0.15, 0.6))
-    wall_style = _style(rng, walls[int(rng.integers(len(walls)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_STRIPES), scale=(0.2, 1.0))
-    wall_style["color_b"] = np.clip(wall_style["color_a"] * rng.uniform(0.85, 0.95), 0, 1)
-    ceil_style = _style(rng, (0.95, 0.95, 0.94), patterns=(PATTERN_PLAIN, PATTERN_NOISE), scale=(0.3, 1.0))
-    ceil_style["color_b"] = np.clip(ceil_style["color_a"] * 0.93, 0, 1)
-
     placer = _Placer(lo[:2], hi[:2], rng)
-    if rng.random() < 0.5:
-        parts, W, D = _bed(rng)
+    for v in voids:
+        placer.rects.append(v)
+    for p in inner:
+        placer.commit([p], _part_rect(p))
+
+    n_groups = {"open_plan": 2, "corridor": 0}.get(shape, 1)
+    if shape == "two_rooms":
+        n_groups = 2
+    for g in range(n_groups):
+        if rng.random() < (0.5 if g == 0 else 0.35):
+            parts, W, D = _bed(rng)
+            placer.place(parts, W, D, "wall")
+        if rng.random() < 0.65:
+            parts, W, D = _sofa(rng)
+            placer.place(parts, W, D, "wall" if rng.random() < 0.7 else "free")
+        if rng.random() < 0.7:
+            if rng.random() < 0.5:
+                parts, W, D = _wall_tv(rng)
+                for anchor, yaw, lrect in placer.wall_pose(W, 0.3):
+                    wparts, rect = placer._world(parts, anchor, yaw, (-W / 2, 0.0, W / 2, 0.3))
+                    if placer._fits(rect):
+                        placer.commit(wparts, rect, footprint=False)
+                        break
+            else:
+                parts, W, D, Hs = _tv_stand(rng)
+                placer.place(parts, W, D, "wall", top_z=None)
+        for _ in range(int(rng.integers(1, 3))):
+            kind = "coffee" if rng.random() < 0.3 else "dining"
+            parts, W, D, Ht = _table(rng, kind)
+            where = "wall" if (kind == "dining" and rng.random() < 0.35) else "free"
+            if where == "wall":
+                desk_monitor = rng.random() < 0.5
+                if desk_monitor:
+                    parts = parts + _desk_monitor(rng, Ht, D)
+                parts = [dict(p, center=p["center"] + np.array([0.0, D / 2, 0.0])) for p in parts]
+                res = placer.place(parts, W, D, "wall", top_z=Ht)
+                if res is not None and rng.random() < 0.8:
+                    anchor, yaw, _, _ = res
+                    centre = anchor + _rot(yaw, np.array([0.0, D / 2]))
+                    # a desk: one chair (or an office chair) in front of it
+                    _place_chairs_around(placer, rng, centre, yaw + np.pi, W, D, 1)
+            else:
+                res = placer.place(parts, W, D, "free", top_z=Ht)
+                if res is not None and kind == "dining":
+                    anchor, yaw, _, _ = res
+                    _place_chairs_around(placer, rng, anchor, yaw, W, D, int(rng.integers(1, 5)))
+    if shape == "open_plan" or (shape != "corridor" and rng.random() < 0.2):
+        W = rng.uniform(1.5, 3.0)
+        parts, W, D = _counter(rng, W, H)
         placer.place(parts, W, D, "wall")
-    if rng.random() < 0.65:
-        parts, W, D = _sofa(rng)
-        placer.place(parts, W, D, "wall" if rng.random() < 0.7 else "free")
-    if rng.random() < 0.7:
-        if rng.random() < 0.5:
-            parts, W, D = _wall_tv(rng)
-            for anchor, yaw, lrect in placer.wall_pose(W, 0.3):
-                wparts, rect = placer._world(parts, anchor, yaw, (-W / 2, 0.0, W / 2, 0.3))
-                if placer._fits(rect):
-                    placer.commit(wparts, rect, footprint=False)
-                    break
-        else:
-            parts, W, D, Hs = _tv_stand(rng)
-            placer.place(parts, W, D, "wall", top_z=None)
-    for _ in range(int(rng.integers(1, 3))):
-        kind = "coffee" if rng.random() < 0.3 else "dining"
-        parts, W, D, Ht = _table(rng, kind)
-        where = "wall" if (kind == "dining" and rng.random() < 0.35) else "free"
-        if where == "wall":
-            parts = [dict(p, center=p["center"] + np.array([0.0, D / 2, 0.0])) for p in parts]
-            res = placer.place(parts, W, D, "wall", top_z=Ht)
-            if res is not None and rng.random() < 0.8:
-                anchor, yaw, _, _ = res
-                centre = anchor + _rot(yaw, np.array([0.0, D / 2]))
-                # a desk: one chair in front of it
-                _place_chairs_around(placer, rng, centre, yaw + np.pi, W, D, 1)
-        else:
-            res = placer.place(parts, W, D, "free", top_z=Ht)
-            if res is not None and kind == "dining":
-                anchor, yaw, _, _ = res
-                _place_chairs_around(placer, rng, anchor, yaw, W, D, int(rng.integers(1, 5)))
-    for _ in range(int(rng.integers(1, 4))):
+        for _ in range(int(rng.integers(0, 3))):
+            parts, cw, cd = _stool(rng)
+            placer.place(parts, cw, cd, "free")
+    for _ in range(int(rng.integers(1, 4 if shape != "corridor" else 5))):
         parts, W, D, Hc = _cabinet(rng)
         has_top = Hc < 1.3 and not any(p["label"] == OBJECTS for p in parts)
         placer.place(parts, W, D, "wall", top_z=Hc if has_top else None)
     for _ in range(int(rng.integers(0, 3))):
-        parts, cw, cd = _chair(rng)
+        maker = (_chair, _office_chair, _stool)[int(rng.integers(3))]
+        parts, cw, cd = maker(rng)
         placer.place(parts, cw, cd, "free")
-    _place_on_supports(placer, rng, int(rng.integers(2, 7)))
-    _place_floor_clutter(placer, rng, int(rng.integers(2, 7)))
+    for _ in range(int(rng.integers(0, 3))):
+        maker = _floor_lamp if rng.random() < 0.5 else _plant
+        parts, w, d = maker(rng)
+        placer.place(parts, w, d, "wall" if rng.random() < 0.6 else "free")
+    for _ in range(int(rng.integers(0, 4))):  # pictures: no footprint
+        parts, w, d = _wall_picture(rng)
+        for anchor, yaw, lrect in placer.wall_pose(w, d):
+            wparts, rect = placer._world(parts, anchor, yaw, lrect)
+            if not _in_voids(*((rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2), voids) and not any(
+                w_.wall in (0, 1, 2, 3) for w_ in windows if _rect_hits_window(rect, w_, lo, hi)
+            ):
+                placer.items.extend(wparts)
+                break
+    for _ in range(int(rng.integers(0, 3))):  # pendants from the ceiling, seen when looking up
+        xy = np.array([rng.uniform(lo[0] + 0.5, hi[0] - 0.5), rng.uniform(lo[1] + 0.5, hi[1] - 0.5)])
+        if _in_voids(xy[0], xy[1], voids):
+            continue
+        wparts, _ = placer._world(_ceiling_lamp(rng, H), xy, 0.0, (-0.18, -0.18, 0.18, 0.18))
+        placer.items.extend(wparts)
+    _place_on_supports(placer, rng, int(rng.integers(2, 8)))
+    _place_floor_clutter(placer, rng, int(rng.integers(2, 9)))
 
     for it in placer.items:
         it.setdefault("yaw", 0.0)
     boxes = BoxSet.from_list(placer.items)
     shell = _shell_boxes(rng, lo, hi, windows, wall_style, floor_style, ceil_style)
-    light = np.array([rng.uniform(lo[0] + 0.5, hi[0] - 0.5), rng.uniform(lo[1] + 0.5, hi[1] - 0.5), H - 0.3])
+    n_lights = int(rng.integers(1, 4))
+    lights = []
+    while len(lights) < n_lights:
+        p = np.array([rng.uniform(lo[0] + 0.5, hi[0] - 0.5), rng.uniform(lo[1] + 0.5, hi[1] - 0.5), H - 0.3])
+        if not _in_voids(p[0], p[1], voids) or len(lights) == 0 and not voids:
+            lights.append(p)
+    gains = rng.uniform(0.6, 1.6, n_lights) / np.sqrt(n_lights)
+    kelvin = rng.uniform(-1.0, 1.0)  # warm (-1) .. cold (+1) light
+    tint = np.array([1.0 - 0.12 * kelvin, 1.0, 1.0 + 0.12 * kelvin]) * rng.uniform(0.97, 1.03, 3)
 
     def as_style(d: dict) -> SurfaceStyle:
         return SurfaceStyle(d["color_a"], d["color_b"], d["pattern"], d["pattern_scale"], d["phase"])
@@ -587,10 +840,29 @@ def build_room(
         wall_style=as_style(wall_style),
         ceiling_style=as_style(ceil_style),
         sky_color=np.clip(np.array([0.72, 0.82, 0.95]) + rng.normal(0, 0.04, 3), 0, 1),
-        light_pos=light,
-        light_gain=float(rng.uniform(1.0, 1.6)),
-        ambient=float(rng.uniform(0.3, 0.5)),
-        exposure=float(rng.uniform(0.85, 1.15)),
+        light_pos=lights[0],
+        light_gain=float(gains[0]),
+        ambient=float(rng.uniform(0.2, 0.5)),
+        exposure=float(rng.uniform(0.7, 1.3)),
         support_top=list(placer.support),
+        shape=shape,
+        voids=voids,
+        light_positions=np.array(lights),
+        light_gains=gains,
+        tint=tint,
     )
 
+
+def _part_rect(p: dict) -> tuple[float, float, float, float]:
+    """World xy AABB of an axis-aligned part (interior walls)."""
+    c, h = p["center"], p["half"]
+    return (c[0] - h[0], c[1] - h[1], c[0] + h[0], c[1] + h[1])
+
+
+def _rect_hits_window(rect, w: Window, lo, hi) -> bool:
+    x0, y0, x1, y1 = rect
+    if w.wall in (0, 1):
+        near = abs((lo[0] if w.wall == 0 else hi[0]) - (x0 + x1) / 2) < 0.2
+        return near and y0 < w.a1 and w.a0 < y1
+    near = abs((lo[1] if w.wall == 2 else hi[1]) - (y0 + y1) / 2) < 0.2
+    return near and x0 < w.a1 and w.a0 < x1

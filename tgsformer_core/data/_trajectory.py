@@ -1,8 +1,11 @@
 """Smooth hand-held-like camera paths through a synthetic room.
 
-The camera walks a smooth curve through free floor space (away from walls and furniture
-footprints) at 1.2-1.6 m height, yawing to look around the room with a slight downward pitch,
-like a ScanNet capture. Poses are ``T_world_cam`` (OpenCV optical frame -> world).
+The camera walks a smooth curve through free floor space (away from walls, furniture footprints
+and the room's voids) at a height drawn from a band (hand-held 1.2-1.6 m like ScanNet, a robot
+lower), yawing to look around the room. Its pitch follows one of :data:`PITCH_MODES` per scene
+(looking down like a ScanNet capture, level like a robot's forward camera, or up so the ceiling
+and wall cupboards are seen) plus a slow sweep. Poses are ``T_world_cam`` (OpenCV optical frame ->
+world).
 """
 
 from __future__ import annotations
@@ -11,6 +14,10 @@ import numpy as np
 
 from tgsformer_core.data._camera import look_rotation, pose_matrix
 from tgsformer_core.data._scene import Room
+
+
+PITCH_MODES: dict[str, tuple[float, float]] = {"down": (0.15, 0.5), "level": (-0.1, 0.12), "up": (-0.45, -0.12)}
+"""Per-scene base pitch ranges (radians, positive = looking down) of each mode."""
 
 
 class _FreeMap:
@@ -98,8 +105,16 @@ def camera_trajectory(
     n_frames: int,
     rng: np.random.Generator,
     height_m: tuple[float, float] = (1.2, 1.6),
+    pitch_modes: tuple[str, ...] = ("down",),
+    pitch_mode_weights: tuple[float, ...] | None = None,
 ) -> list[np.ndarray]:
-    """``n_frames`` smooth ``[4, 4]`` float64 ``T_world_cam`` poses inside ``room``."""
+    """``n_frames`` smooth ``[4, 4]`` float64 ``T_world_cam`` poses inside ``room``.
+
+    ``pitch_modes`` (keys of :data:`PITCH_MODES`) are drawn per scene with ``pitch_mode_weights``
+    (uniform if None); the default ``("down",)`` is the original ScanNet-like capture."""
+    for m in pitch_modes:
+        if m not in PITCH_MODES:
+            raise ValueError(f"pitch_modes: expected names from {sorted(PITCH_MODES)}, got {m!r}")
     if n_frames < 1:
         raise ValueError(f"n_frames: expected >= 1, got {n_frames}")
     xy = _path(room, rng, n_frames)
@@ -117,7 +132,13 @@ def camera_trajectory(
         prev = prev + float(np.clip(delta, -0.3, 0.3)) if i > 0 else want
         yaw[i] = prev
     yaw += rng.uniform(0.2, 0.6) * np.sin(2 * np.pi * rng.uniform(0.5, 1.5) * s + rng.uniform(0, 2 * np.pi))
-    pitch = rng.uniform(0.15, 0.45) + 0.06 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
+    if tuple(pitch_modes) == ("down",):  # the original capture, kept draw for draw
+        pitch = rng.uniform(0.15, 0.45) + 0.06 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
+    else:
+        w = np.ones(len(pitch_modes)) if pitch_mode_weights is None else np.asarray(pitch_mode_weights, dtype=np.float64)
+        mode = pitch_modes[int(rng.choice(len(pitch_modes), p=w / w.sum()))]
+        amp = rng.uniform(0.05, 0.25)
+        pitch = rng.uniform(*PITCH_MODES[mode]) + amp * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     roll = 0.02 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     h = rng.uniform(*height_m) + 0.04 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     h = np.clip(h, 0.3, room.hi[2] - 0.3)

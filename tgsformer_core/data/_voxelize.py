@@ -4,7 +4,9 @@ Rule: a voxel is unknown (255) unless its centre lies in the room's interior box
 or inside a labelled box (then that label). Overlaps resolve by :data:`~._scene.PAINT_PRIORITY`.
 Boxes thinner than a voxel along an axis are thickened to one voxel along it (so table legs, TV
 panels and shelf boards keep at least one voxel, like a surface voxelisation of a real mesh).
-Outside the walls nothing is known, as in real ScanNet where no mesh exists there.
+Outside the walls nothing is known, as in real ScanNet where no mesh exists there; the same for
+the room's ``voids`` (the cut-outs of L / U floor plans): their voxels are unknown except the
+WALL boxes that close them off.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from tgsformer_core.classes import EMPTY, IGNORE_INDEX
-from tgsformer_core.data._scene import PAINT_PRIORITY, BoxSet, Room
+from tgsformer_core.data._scene import PAINT_PRIORITY, WALL, BoxSet, Room
 
 
 def _paint(labels: np.ndarray, origin: np.ndarray, voxel: float, boxes: BoxSet, order: np.ndarray) -> None:
@@ -56,4 +58,10 @@ def voxelize_room(
     prio = np.array([PAINT_PRIORITY[int(v)] for v in both.label])
     order = np.argsort(prio, kind="stable")
     _paint(labels, origin, voxel_size_m, both, order)
+    for x0, y0, x1, y1 in getattr(room, "voids", []):
+        ix = (axes[0] > x0) & (axes[0] < x1)
+        iy = (axes[1] > y0) & (axes[1] < y1)
+        sub = labels[np.ix_(ix, iy, np.ones(Z, dtype=bool))]
+        sub[sub != WALL] = IGNORE_INDEX
+        labels[np.ix_(ix, iy, np.ones(Z, dtype=bool))] = sub
     return labels

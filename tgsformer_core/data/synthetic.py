@@ -1,9 +1,12 @@
 """Synthetic indoor benchmark written in the exact on-disk formats of Occ-ScanNet and EmbodiedOcc-ScanNet.
 
 Each scene is a procedural furnished room (:mod:`._scene`: floor, ceiling, walls with windows,
-beds, sofas, tables, chairs, TVs, cabinets/shelves, clutter; random sizes 3-7 m x 3-7 m x
-2.4-3 m, colours and procedural textures) seen along a smooth ~30-frame camera path
-(:mod:`._trajectory`). Frames are ray cast (:mod:`._render`) and the ground truth is voxelised
+beds, sofas, tables, desks with monitors, chairs, office chairs, stools, TVs, cabinets/shelves,
+kitchen counters with wall cupboards, lamps, plants, pictures, pendants, clutter; floor plans
+from :data:`._scene.ROOM_SHAPES` (rectangle, L, U, corridor, open plan, two rooms and a door),
+colours, procedural textures, 1-3 lights, white balance) seen along a smooth ~30-frame camera
+path (:mod:`._trajectory`) whose height band and pitch modes (down, level, up) are part of the
+config. Frames are ray cast (:mod:`._render`) and the ground truth is voxelised
 from the same boxes (:mod:`._voxelize`), so labels, depth and images agree exactly.
 
 Layout under ``out_dir`` (the folders EmbodiedOcc calls ``data/occscannet`` and ``data/scene_occ``)::
@@ -99,15 +102,54 @@ class SyntheticConfig:
     """Relative per-scene jitter of the focal length."""
     jpeg_quality: int = 92
     room_size_xy_m: tuple[float, float] = (3.0, 7.0)
-    """Range of the room's interior length along x and y."""
-    room_height_m: tuple[float, float] = (2.4, 3.0)
-    camera_height_m: tuple[float, float] = (1.2, 1.6)
+    """Range of the room's interior length along x and y (rectangular rooms; other shapes have
+    their own ranges, see :func:`._scene.build_room`)."""
+    room_height_m: tuple[float, float] = (2.3, 2.9)
+    """Ceiling height range. Up to 2.72 m the ceiling slab lies inside the 2.88 m local box."""
+    room_shapes: tuple[str, ...] = ("box", "L", "open_plan", "two_rooms")
+    """Floor plans drawn (uniformly, or by ``room_shape_weights``). The training world; 'U' and
+    'corridor' are kept out of it for the generalisation split (``--world unseen``)."""
+    room_shape_weights: tuple[float, ...] | None = (0.4, 0.2, 0.15, 0.25)
+    camera_height_m: tuple[float, float] = (0.9, 1.7)
+    """Camera height band (a robot's to a hand-held camera's)."""
+    pitch_modes: tuple[str, ...] = ("down", "level", "up")
+    """Per-scene pitch modes (see :data:`._trajectory.PITCH_MODES`)."""
+    pitch_mode_weights: tuple[float, ...] | None = (0.45, 0.33, 0.22)
     box_ahead_m: float = 2.4
     """Horizontal distance from the camera to the local box centre along the view direction."""
     depth: DepthModel = field(default_factory=DepthModel)
     """Depth-sensor artefacts."""
     write_labels: bool = False
     """Also write per-pixel labels to ``occscannet/synthetic_labels`` (not part of the real format)."""
+
+
+WORLDS: dict[str, dict] = {
+    "train": {},
+    "unseen": {
+        "room_shapes": ("U", "corridor"),
+        "room_shape_weights": (0.5, 0.5),
+        "camera_height_m": (0.35, 0.75),
+    },
+    "v1": {
+        "room_shapes": ("box",),
+        "room_shape_weights": None,
+        "camera_height_m": (1.2, 1.6),
+        "room_height_m": (2.4, 3.0),
+        "pitch_modes": ("down",),
+        "pitch_mode_weights": None,
+    },
+}
+"""Named generator settings (``--world``): ``train`` the training world (the defaults);
+``unseen`` settings never used in training (U-shaped rooms and corridors seen from a low robot
+camera at 0.35-0.75 m), the honest generalisation split; ``v1`` the floor plans and camera band
+of the first world (rectangular rooms, 1.2-1.6 m, looking down; the rest of the world is new)."""
+
+
+def world_config(name: str, **kw) -> SyntheticConfig:
+    """The :class:`SyntheticConfig` of world ``name`` (see :data:`WORLDS`), with ``kw`` on top."""
+    if name not in WORLDS:
+        raise ValueError(f"world: expected one of {sorted(WORLDS)}, got {name!r}")
+    return SyntheticConfig(**{**WORLDS[name], **kw})
 
 
 def scene_name(split: str, index: int) -> str:
@@ -165,8 +207,16 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
     name = scene_name(split, index)
     phase = embodied_phase(split)
     rng = scene_rng(seed, split, index)
-    room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m)
-    poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m)
+    shapes = tuple(cfg.room_shapes)
+    if len(shapes) == 1:
+        shape = shapes[0]
+    else:
+        w = np.ones(len(shapes)) if cfg.room_shape_weights is None else np.asarray(cfg.room_shape_weights, dtype=np.float64)
+        if w.shape != (len(shapes),):
+            raise ValueError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
+        shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
+    room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape)
+    poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
@@ -237,7 +287,7 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
             "valid_img_paths": img_paths,
         },
     )
-    return {"scene": name, "split": split, "frames": frames, "occupied": occupied}
+    return {"scene": name, "split": split, "frames": frames, "occupied": occupied, "shape": shape}
 
 
 def _worker_init() -> None:
@@ -310,6 +360,7 @@ def generate_dataset(
         "n_val_scenes": int(n_val_scenes),
         "frames": int(sum(len(r["frames"]) for r in results)),
         "frames_without_occupied_voxels": int(sum(n == 0 for r in results for n in r["occupied"])),
+        "room_shapes": {r["scene"]: r.get("shape", "box") for r in sorted(results, key=lambda r: r["scene"])},
         "seconds": round(time.perf_counter() - t0, 2),
         "workers": int(workers),
         "config": json.loads(json.dumps(dataclasses.asdict(cfg))),
@@ -331,9 +382,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="processes (one scene each at a time)")
     p.add_argument("--write-labels", action="store_true", help="also write per-pixel label PNGs")
+    p.add_argument("--world", default="train", choices=sorted(WORLDS), help="generator settings: train (default), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), v1")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    cfg = SyntheticConfig(write_labels=a.write_labels)
+    cfg = world_config(a.world, write_labels=a.write_labels)
     t0 = time.perf_counter()
     generate_dataset(a.out, a.train, a.val, a.frames, (a.height, a.width), a.seed, a.workers, cfg, progress=not a.no_progress)
     print(f"wrote {a.train} train + {a.val} val scenes to {a.out} in {time.perf_counter() - t0:.1f} s")

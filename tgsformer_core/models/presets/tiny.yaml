@@ -1,7 +1,8 @@
 # CPU-sized TGSFormer (2 cores): the `paper` architecture with smaller widths, sensor depth as
-# the depth prior, 2 GSE blocks (paper: 3) and a DTE without image re-sampling (CCA, sparse
-# self-encoding, FFN, refinement), chosen for the <= 150 ms embodied-step target (see
-# benchmarks/bench_model.py). Default of the ROS node and the demo.
+# the depth prior (no pretrained parts), 2 GSE blocks (as the paper's Table 3) and a DTE without
+# image re-sampling (CCA, sparse self-encoding, FFN, refinement), chosen for the <= 150 ms
+# embodied-step target (see benchmarks/bench_model.py). Default of the ROS node and the demo.
+# Confidence / CAVF values are the paper's (p = 3, H_max = 3 nats, T = 0.2, 0.12 m).
 variant: tgsformer
 image_hw: [240, 320]
 embed_dim: 48
