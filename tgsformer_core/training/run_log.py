@@ -60,7 +60,7 @@ def plot_curves(csv_path: str | Path, png_path: str | Path, keys: list[str] | No
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     if rows:
         steps = [float(r["step"]) for r in rows]
-        cols = keys or [k for k in rows[0] if k not in ("step", "epoch", "lr", "time_s", "grad_norm")]
+        cols = keys or [k for k in rows[0] if k not in ("step", "epoch", "lr", "time_s", "grad_norm", "memory", "scene_pos", "scene_frame")]
         for k in cols:
             ys = []
             for r in rows:

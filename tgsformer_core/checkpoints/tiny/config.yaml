@@ -87,3 +87,4 @@ memory:
   cell_size_m: 1.0
 splat:
   radius_sigma: 3.0
+allow_random_weights: false
