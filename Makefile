@@ -50,5 +50,8 @@ bench: venv
 check-lock: venv
 	$(PY) .ci/check_lock.py --python-version 3.12 --arch x86_64 --arch aarch64
 
+lint: venv   # ruff, configured in pyproject.toml (tests/test_lint.py runs the same check)
+	$(VENV)/bin/ruff check .
+
 clean:
 	rm -rf $(VENV) build *.egg-info

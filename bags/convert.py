@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from std_msgs.msg import String  # the meta JSON; every other message comes from msg_conversions
 
 from bags import topics as T
 from bags.bagio import (
@@ -68,7 +69,6 @@ from msg_conversions.camera_info import msg_from_intrinsics
 from msg_conversions.compressed import COLOR_FORMATS, compressed_depth_msg_from_depth_mm, compressed_msg_from_rgb
 from msg_conversions.images import msg_from_depth_mm, msg_from_rgb
 from msg_conversions.poses import msg_from_T, orthonormalize_rotation
-from std_msgs.msg import String  # the meta JSON; every other message comes from msg_conversions
 
 __all__ = ["ConvertReport", "convert_sequence", "frame_id_for_stamp", "main", "read_bag_meta"]
 

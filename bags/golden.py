@@ -35,7 +35,22 @@ def start_mapper(log_path: Path, extra: list[str] | None = None) -> subprocess.P
     """The node in its own process with the golden settings (1 torch thread: reproducible floats;
     ``frame_policy:=all``: every frame is mapped in order even when the worker is slower than
     the replay, as the recording needs)."""
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", "queue_size:=16", "-p", "stale_after_s:=100.0", "-p", "sensor_qos:=reliable", "-p", "frame_policy:=all"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tgsformer_ros.mapper",
+        "--ros-args",
+        "-p",
+        "use_sim_time:=true",
+        "-p",
+        "queue_size:=16",
+        "-p",
+        "stale_after_s:=100.0",
+        "-p",
+        "sensor_qos:=reliable",
+        "-p",
+        "frame_policy:=all",
+    ]
     for k, v in REMAPS.items():
         cmd += ["-r", f"{k}:={v}"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
@@ -62,7 +77,9 @@ def _wait(pred, timeout: float, proc: subprocess.Popen | None = None) -> bool:
     return False
 
 
-def replay_through_node(input_bag: Path, n_frames: int, work: Path, record_to: Path | None = None, timeout_s: float = 120.0) -> dict[int, dict[str, np.ndarray]]:
+def replay_through_node(
+    input_bag: Path, n_frames: int, work: Path, record_to: Path | None = None, timeout_s: float = 120.0
+) -> dict[int, dict[str, np.ndarray]]:
     """Play the input topics of ``input_bag`` into a fresh node; return its occupancy by stamp.
 
     With ``record_to`` the inputs and the node's output are also recorded there (MCAP)."""

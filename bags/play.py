@@ -298,7 +298,7 @@ class BagPlayer:
         def run() -> None:
             try:
                 self._result = self.play()
-            except BaseException as err:  # re-raised by join()
+            except BaseException as err:  # noqa: BLE001 -- handed to the caller: join() re-raises it
                 self._error = err
 
         self._thread = threading.Thread(target=run, name="bag-player", daemon=True)

@@ -22,9 +22,10 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -108,7 +109,7 @@ class BagFrame:
     """The stamp jumped back by more than ``time_jump_back_s`` (a looped bag): reset the map first."""
 
 
-def offline_sync_config(needs_depth: bool, slop_ns: int = 20_000_000, pose_tolerance_ns: int = 100_000_000) -> "FrameSyncConfig":
+def offline_sync_config(needs_depth: bool, slop_ns: int = 20_000_000, pose_tolerance_ns: int = 100_000_000) -> FrameSyncConfig:
     """The node's default sync policy as ``tgsformer run`` applies it: every frame in order
     (``policy="all"``, a queue no bag fills), the bag's log time as both clocks."""
     from tgsformer_core.runtime.frame_sync import FrameSyncConfig
@@ -191,7 +192,7 @@ def iter_bag_frames(
     pose_tolerance_ns: int = 100_000_000,
     skipped: dict[str, int] | None = None,
     topics_used: dict[str, str | None] | None = None,
-    sync_config: "FrameSyncConfig | None" = None,
+    sync_config: FrameSyncConfig | None = None,
 ) -> Iterator[BagFrame]:
     """Synchronised frames of ``bag`` in stamp order, decided by the node's
     :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (``sync_config``, default

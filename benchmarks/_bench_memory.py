@@ -24,10 +24,10 @@ import torch
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tgsformer_core.geometry.cavf import voxel_fusion  # noqa: E402
-from tgsformer_core.geometry.confidence import primitive_confidence  # noqa: E402
-from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat  # noqa: E402
-from tgsformer_core.mapping.memory import GaussianMemory  # noqa: E402
+from tgsformer_core.geometry.cavf import voxel_fusion
+from tgsformer_core.geometry.confidence import primitive_confidence
+from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
+from tgsformer_core.mapping.memory import GaussianMemory
 
 VOXEL_M = 0.12
 DENSITY_PER_M3 = 100.0

@@ -11,7 +11,7 @@ class BusyNeighbour:
     """``with BusyNeighbour(): ...`` runs a fixed Python busy loop (``while True: pass``, one
     core) in a child process from just before the block until its end."""
 
-    def __enter__(self) -> "BusyNeighbour":
+    def __enter__(self) -> BusyNeighbour:
         self.proc = subprocess.Popen([sys.executable, "-c", "while True:\n    pass\n"])
         time.sleep(0.5)  # let it reach its loop
         return self

@@ -27,17 +27,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _busy import BusyNeighbour  # noqa: E402
-from tgsformer_core.runtime.threads import configure_threads, prepare_openmp  # noqa: E402
+from _busy import BusyNeighbour
+
+from tgsformer_core.runtime.threads import configure_threads, prepare_openmp
 
 prepare_openmp()  # as the node does, before torch is imported
 import torch  # noqa: E402
 
-from tgsformer_core.models.config import apply_overrides, load_preset  # noqa: E402
-from tgsformer_core.mapping.frame import Frame  # noqa: E402
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, value_checks_deferred  # noqa: E402
 from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
+from tgsformer_core.mapping.frame import Frame  # noqa: E402
 from tgsformer_core.models import TGSFormer  # noqa: E402
+from tgsformer_core.models.config import apply_overrides, load_preset  # noqa: E402
 
 STAGES = ("encoder", "depth", "lifter", "gse", "memory_query", "dte", "cavf", "memory_update", "splat", "total")
 
@@ -131,7 +132,7 @@ def bench(preset: str, frames: int, memory_size: int, overrides: dict | None = N
 
 
 def _row(preset, mode, laps, prims, params, build_s) -> dict:
-    med = {k: statistics.median(l.get(k, 0.0) for l in laps) for k in STAGES}
+    med = {k: statistics.median(lap.get(k, 0.0) for lap in laps) for k in STAGES}
     return {
         "preset": preset, "mode": mode, **med, "params_M": params["total"] / 1e6, "trainable_M": params["trainable"] / 1e6,
         "before": statistics.median(p[0] for p in prims), "after": statistics.median(p[1] for p in prims),

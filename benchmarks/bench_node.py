@@ -99,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=0, help="the node's 'threads' parameter (0 = OMP_NUM_THREADS, else 1)")
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 90 + 5))
-    from tgsformer_ros.demo import make_demo_bag
-
     import torch
+
+    from tgsformer_ros.demo import make_demo_bag
 
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -13,11 +13,12 @@ config/fastdds_large_data.xml (UDP-only input with a large receive buffer, so la
 images are not lost; ``dds_profile:=''`` leaves Fast DDS on its defaults).
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -22,11 +22,10 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import CameraInfo
 
-from tgsformer_core.geometry.conventions import scale_intrinsics as _scale_intrinsics
-
 from msg_conversions._fields import field_of, float_array, int_field, str_field
 from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header
+from tgsformer_core.geometry.conventions import scale_intrinsics as _scale_intrinsics
 
 _distortion_warned: bool = False
 

@@ -21,7 +21,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_conversions.errors import ConversionError
-from msg_conversions.pointcloud import validate_palette, validate_labels, validate_points
+from msg_conversions.pointcloud import validate_labels, validate_palette, validate_points
 from msg_conversions.poses import ros_quat_from_wxyz
 from msg_conversions.stamps import StampLike, header
 from tgsformer_core.classes import PALETTE

@@ -33,11 +33,10 @@ from geometry_msgs.msg import (
 )
 from nav_msgs.msg import Odometry
 
-from tgsformer_core.geometry.conventions import wxyz_from_xyzw, xyzw_from_wxyz
-
 from msg_conversions._fields import field_of, float_array, str_field
 from msg_conversions.errors import ConversionError, ConversionTypeError
 from msg_conversions.stamps import StampLike, header, stamp_from_ns, stamp_ns_from_msg
+from tgsformer_core.geometry.conventions import wxyz_from_xyzw, xyzw_from_wxyz
 
 __all__ = [
     "POSE_KINDS",

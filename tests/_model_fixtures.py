@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from tgsformer_core.classes import PALETTE
-from tgsformer_core.models.config import TGSFormerConfig, apply_overrides, load_preset
-from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
+from tgsformer_core.models.config import TGSFormerConfig, apply_overrides, load_preset
 
 FLOOR, WALL, FURNITURE = 2, 3, 10
 WALL_Y = 3.0
@@ -158,7 +158,7 @@ def random_frame(cfg: TGSFormerConfig, B: int = 1, seed: int = 0, with_depth: bo
     H, W = cfg.image_hw
     K = torch.from_numpy(intrinsics(H, W)).float().expand(B, 3, 3).clone()
     Ts = []
-    for b in range(B):
+    for _b in range(B):
         yaw = float(torch.rand(1, generator=g)) * 60 - 30
         pos = (torch.rand(3, generator=g) * 0.4 - 0.2).tolist()
         Ts.append(torch.from_numpy(camera_pose(pos, yaw_deg=yaw)).float())

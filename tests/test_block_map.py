@@ -7,14 +7,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
 from tgsformer_core.geometry.splat import splat_to_grid
 from tgsformer_core.mapping.block_map import BlockMap
 from tgsformer_core.mapping.memory import GaussianMemory
-
-from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 V = 0.08
 
@@ -37,7 +36,7 @@ def _dense(gs: GaussianSet, margin_m: float = 0.6):
 
 
 def _as_dict(idx, lab, conf) -> dict:
-    return {tuple(int(x) for x in i): (int(l), float(c)) for i, l, c in zip(idx, lab, conf)}
+    return {tuple(int(x) for x in i): (int(label), float(c)) for i, label, c in zip(idx, lab, conf)}
 
 
 def _sparse(bm: BlockMap) -> dict:

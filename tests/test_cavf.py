@@ -36,7 +36,7 @@ def assert_sets_close(a: GaussianSet, b: GaussianSet, **tol) -> None:
         ta, tb = getattr(a, name), getattr(b, name)
         assert (ta is None) == (tb is None), name
         if ta is not None:
-            torch.testing.assert_close(ta, tb, **tol, msg=lambda m: f"{name}: {m}")
+            torch.testing.assert_close(ta, tb, **tol, msg=lambda m, name=name: f"{name}: {m}")
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -78,7 +78,7 @@ def test_gradients_match_reference(seed):
     for name, g in g_ref.items():
         assert g_fast[name] is not None, name
         # float64 end to end: only summation-order differences.
-        torch.testing.assert_close(g_fast[name], g, rtol=1e-9, atol=1e-11, msg=lambda m: f"d/d{name}: {m}")
+        torch.testing.assert_close(g_fast[name], g, rtol=1e-9, atol=1e-11, msg=lambda m, name=name: f"d/d{name}: {m}")
     assert g_fast["confidence"].abs().sum() > 0  # the weights really depend on the confidence
 
 

@@ -25,8 +25,8 @@ from tgsformer_core.data import (
 )
 from tgsformer_core.data._camera import fov_mask, pixel_index, project_points
 from tgsformer_core.data.synthetic import SyntheticConfig, generate_dataset
-from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
 
 HW = (60, 80)
 

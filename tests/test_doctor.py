@@ -16,7 +16,7 @@ def run_doctor(tmp_path, *args: str, **env: str) -> subprocess.CompletedProcess:
     full = {k: v for k, v in os.environ.items() if k not in ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DISTRO")}
     full.update(env)
     return subprocess.run([sys.executable, "-m", "tgsformer_ros.cli", "doctor", *args], env=full, cwd=tmp_path,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120)
 
 
 def test_doctor_json_reports_this_installation(tmp_path):

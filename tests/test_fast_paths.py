@@ -130,6 +130,7 @@ def tiny_model():
 
 def _frames(model, n: int):
     from _model_fixtures import camera_pose, intrinsics
+
     from tgsformer_core.mapping.frame import Frame
 
     H, W = model.cfg.image_hw

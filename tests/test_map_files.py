@@ -126,7 +126,7 @@ def test_file_without_checksum_still_loads_with_a_warning(saved, tmp_path, caplo
     from safetensors import safe_open
 
     with safe_open(str(saved[1]), framework="pt") as f:
-        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
     old = tmp_path / "v1_no_checksum.safetensors"
     old.write_bytes(safetensors_save(tensors, metadata=meta))  # what 0.2 and earlier wrote
     with caplog.at_level(logging.WARNING, logger="tgsformer_core.mapping.memory"):

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 from visualization_msgs.msg import Marker
 
 from msg_conversions.pointcloud import occupancy_from_msg
@@ -11,8 +12,6 @@ from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.mapping.block_map import BlockMap
 from tgsformer_core.mapping.memory import GaussianMemory
 from tgsformer_ros.map_publisher import MapMessages
-
-from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 V = 0.08
 

@@ -8,11 +8,11 @@ import os
 import pytest
 import torch
 
-from tgsformer_core.mapping import memory as memory_module
 from tgsformer_core.geometry._torch_impl import voxel_fusion_reference
 from tgsformer_core.geometry.cavf import voxel_fusion
 from tgsformer_core.geometry.confidence import primitive_confidence
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_to_rotmat
+from tgsformer_core.mapping import memory as memory_module
 from tgsformer_core.mapping.memory import GaussianMemory
 
 VOX = 0.12
@@ -83,7 +83,7 @@ def assert_same_set(a: GaussianSet, b: GaussianSet, **tol):
         ta, tb = getattr(a, name), getattr(b, name)
         assert (ta is None) == (tb is None)
         if ta is not None:
-            torch.testing.assert_close(ta, tb, **tol, msg=lambda m: f"{name}: {m}")
+            torch.testing.assert_close(ta, tb, **tol, msg=lambda m, name=name: f"{name}: {m}")
 
 
 def check_invariants(mem: GaussianMemory):

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from tgsformer_core.classes import CLASS_NAMES
-from tgsformer_core.geometry.grid import VoxelGrid
 from tgsformer_core.evaluation.metrics import SSCMetrics, format_table, fov_mask
+from tgsformer_core.geometry.grid import VoxelGrid
 
 
 def test_hand_computed_small_case():

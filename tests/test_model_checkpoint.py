@@ -5,14 +5,13 @@ import re
 
 import pytest
 import torch
+from _model_fixtures import random_frame, small_tiny_config
 from safetensors import safe_open
+from test_model_tgsformer import FIELDS, SMALL_GRID
 
 import tgsformer_core.models.checkpoint as ckpt
-from tgsformer_core.models.checkpoint import CheckpointError, load_checkpoint, load_metadata, load_weights, save_checkpoint, shipped_checkpoint
 from tgsformer_core.models import TGSFormer
-
-from _model_fixtures import random_frame, small_tiny_config
-from test_model_tgsformer import FIELDS, SMALL_GRID
+from tgsformer_core.models.checkpoint import CheckpointError, load_checkpoint, load_metadata, load_weights, save_checkpoint, shipped_checkpoint
 
 
 def _outputs(model, frame):

@@ -5,19 +5,18 @@ import math
 
 import pytest
 import torch
+from _model_fixtures import camera_pose, intrinsics
 from torch.testing import assert_close
 
-from tgsformer_core.models.config import DepthPriorConfig, EncoderBlockConfig, ImageEncoderConfig, LifterConfig, TemporalConfig
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat, quat_multiply, quat_to_rotmat, rotmat_to_quat
 from tgsformer_core.models import encoder_block as eb
+from tgsformer_core.models.config import DepthPriorConfig, EncoderBlockConfig, ImageEncoderConfig, LifterConfig, TemporalConfig
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, DeformableAggregation, SparseSelfEncoding, neighbour_table
 from tgsformer_core.models.image_encoder import ImageEncoder
 from tgsformer_core.models.lifter import GaussianLifter, sample_depth_grid
 from tgsformer_core.models.refine import N_REFINE_OUTPUTS, apply_refinement
 from tgsformer_core.models.temporal import ConfidenceAwareCrossAttention, DualTemporalEncoder
-
-from _model_fixtures import camera_pose, intrinsics
 
 
 def _random_gs(n: int, d: int = 8, spread: float = 1.0, seed: int = 0) -> GaussianSet:

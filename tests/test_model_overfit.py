@@ -3,12 +3,11 @@ for exactly which voxels are scored: visible-surface voxels and observed free sp
 
 import pytest
 import torch
+from _model_fixtures import synthetic_frame
 
+from tgsformer_core.models import TGSFormer
 from tgsformer_core.models.config import load_preset
 from tgsformer_core.training.losses import LossConfig, ssc_loss
-from tgsformer_core.models import TGSFormer
-
-from _model_fixtures import synthetic_frame
 
 
 def _geometry_iou(probs, target, valid) -> float:

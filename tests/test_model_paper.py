@@ -2,11 +2,10 @@
 and runs one frame on CPU. About 30 s on 2 loaded CPU cores (build ~5 s, forward ~25 s)."""
 
 import torch
-
-from tgsformer_core.models.config import apply_overrides, load_preset
-from tgsformer_core.models import TGSFormer
-
 from _model_fixtures import random_frame
+
+from tgsformer_core.models import TGSFormer
+from tgsformer_core.models.config import apply_overrides, load_preset
 
 
 def test_paper_preset_runs_one_frame():

@@ -3,14 +3,13 @@ equivariance, ablation switches and variants (tiny preset, reduced lifter grid).
 
 import pytest
 import torch
+from _model_fixtures import camera_pose, random_frame, scene_grid, small_tiny_config, synthetic_frame
 from torch.testing import assert_close
 
-from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.geometry.grid import VoxelGrid
+from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.models import TGSFormer
-
-from _model_fixtures import camera_pose, random_frame, scene_grid, small_tiny_config, synthetic_frame
 
 FIELDS = ("means", "scales", "rotations", "opacities", "sem_logits", "features")
 SMALL_GRID = VoxelGrid((-1.2, 0.6, -0.2), 0.12, (20, 20, 14))

@@ -12,7 +12,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import CompressedImage
 
-from msg_conversions import ConversionError, compressed as C
+from msg_conversions import ConversionError
+from msg_conversions import compressed as C
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 

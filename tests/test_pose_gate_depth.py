@@ -90,7 +90,18 @@ def test_reset_accepts_the_next_frame_anywhere():
     assert gate.check(2, T_at(500.0)).verdict is PoseVerdict.ACCEPT
 
 
-@pytest.mark.parametrize("kw", [{"max_speed_m_s": float("inf")}, {"max_speed_m_s": 0.0}, {"max_jump_m": -1.0}, {"max_jump_m": float("nan")}, {"relocalize_frames": 1}, {"relocalize_frames": 2.5}, {"max_abs_position_m": 1e400}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"max_speed_m_s": float("inf")},
+        {"max_speed_m_s": 0.0},
+        {"max_jump_m": -1.0},
+        {"max_jump_m": float("nan")},
+        {"relocalize_frames": 1},
+        {"relocalize_frames": 2.5},
+        {"max_abs_position_m": 1e400},
+    ],
+)
 def test_gate_parameters_are_validated(kw):
     with pytest.raises(ValueError):
         PoseGate(**kw)
@@ -140,7 +151,9 @@ def test_query_fov_pixel_mask_matches_brute_force(seed):
             keep.append(p.tolist())
     assert len(full) > 50, "the pose sees too little of the map: the comparison would be vacuous"
     assert 0 < len(gs) < len(full)
-    assert sorted(map(tuple, np.round(np.array(keep) / 1e-5).astype(int).tolist())) == sorted(map(tuple, np.round(gs.means.double().numpy() / 1e-5).astype(int).tolist()))
+    assert sorted(map(tuple, np.round(np.array(keep) / 1e-5).astype(int).tolist())) == sorted(
+        map(tuple, np.round(gs.means.double().numpy() / 1e-5).astype(int).tolist())
+    )
     assert handles.shape == (len(gs),)
 
 
@@ -174,7 +187,13 @@ def mapped():
     for i, yaw in enumerate((-10.0, 0.0, 10.0)):
         T = camera_pose((0.1 * i, 0.0, 1.2), yaw_deg=yaw)
         rgb, depth, _ = render(H, W, Kn, T)  # the scene's ray-cast depth (inf where nothing is hit)
-        fr = Frame(torch.from_numpy(rgb).float().permute(2, 0, 1)[None].contiguous(), torch.from_numpy(Kn).float()[None], torch.from_numpy(T).float()[None], torch.from_numpy(depth).float()[None, None], [i])
+        fr = Frame(
+            torch.from_numpy(rgb).float().permute(2, 0, 1)[None].contiguous(),
+            torch.from_numpy(Kn).float()[None],
+            torch.from_numpy(T).float()[None],
+            torch.from_numpy(depth).float()[None, None],
+            [i],
+        )
         frames.append(fr)
         with torch.no_grad():
             model.step(fr, mem, grid)

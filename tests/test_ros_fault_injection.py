@@ -94,7 +94,12 @@ class Mapper:
             "pose": ros.create_publisher(PoseStamped, TOPICS["pose"], 10),
         }
         self.frame_i = 0
-        ok = wait_for(lambda: ros.count_subscribers(TOPICS["image"]) >= 1 and ros.count_subscribers(TOPICS["pose"]) >= 1 and "frames_processed" in self.values, 120, self.proc, "the mapper's subscriptions")
+        ok = wait_for(
+            lambda: ros.count_subscribers(TOPICS["image"]) >= 1 and ros.count_subscribers(TOPICS["pose"]) >= 1 and "frames_processed" in self.values,
+            120,
+            self.proc,
+            "the mapper's subscriptions",
+        )
         assert ok, self.log()
 
     def _on_diag(self, msg) -> None:
@@ -126,7 +131,18 @@ class Mapper:
         time.sleep(s)
 
     # -- publishing ----------------------------------------------------------------------------
-    def publish(self, fr, stamp_ns: int | None = None, T: np.ndarray | None = None, depth_m: np.ndarray | None = None, encoding: str | None = None, info=True, pose=True, depth=True, image=True):
+    def publish(
+        self,
+        fr,
+        stamp_ns: int | None = None,
+        T: np.ndarray | None = None,
+        depth_m: np.ndarray | None = None,
+        encoding: str | None = None,
+        info=True,
+        pose=True,
+        depth=True,
+        image=True,
+    ):
         from msg_conversions.camera_info import msg_from_intrinsics
         from msg_conversions.images import msg_from_depth_m, msg_from_rgb
         from msg_conversions.poses import msg_from_T
@@ -421,7 +437,14 @@ def test_outlier_poses_and_frames_without_depth(mapper_factory, room, tmp_path):
 
 
 # ---------------------------------------------------------------------------- group 3: parameters and files
-FLOAT_ATTACKS = [("pose_tolerance_s", math.inf), ("stale_after_s", math.inf), ("sync_slop_s", 1e300), ("time_jump_back_s", 1e300), ("pose_tolerance_s", math.nan), ("stale_after_s", -1.0)]
+FLOAT_ATTACKS = [
+    ("pose_tolerance_s", math.inf),
+    ("stale_after_s", math.inf),
+    ("sync_slop_s", 1e300),
+    ("time_jump_back_s", 1e300),
+    ("pose_tolerance_s", math.nan),
+    ("stale_after_s", -1.0),
+]
 
 
 def test_hostile_parameters_and_map_paths(mapper_factory, room, tmp_path):
@@ -483,7 +506,16 @@ def test_startup_with_a_bad_parameter_says_why(tmp_path, domain):
     """``-p pose_tolerance_s:=inf`` (was: a crash, then a second traceback from destroy_node)
     ``sync_slop_s:=1e300`` and a start-up map_path leaving map_dir stop the node with the reason, rc 2."""
     cases = (["-p", "pose_tolerance_s:=.inf"], ["-p", "sync_slop_s:=1e300"], ["-p", f"map_dir:={tmp_path}", "-p", "map_path:=../../x"])
-    procs = [subprocess.Popen([sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", f"__node:=fi_startup{i}", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ, OMP_NUM_THREADS="1")) for i, args in enumerate(cases)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-r", f"__node:=fi_startup{i}", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=dict(os.environ, OMP_NUM_THREADS="1"),
+        )
+        for i, args in enumerate(cases)
+    ]
     for args, proc in zip(cases, procs):
         try:
             text, _ = proc.communicate(timeout=120)

@@ -139,7 +139,7 @@ def test_two_rooms_80m_apart_then_load_publishes_at_once(tmp_path, domain, frame
             pubs["pose"].publish(msg_from_T(T, stamp, "map"))
             pubs["depth"].publish(msg_from_depth_mm(depth_mm, stamp, "cam"))
             pubs["image"].publish(msg_from_rgb(rgb, stamp, "cam"))
-            assert wait_for(lambda: heard.get("frames_processed") >= i + 1, 120, proc, f"frame {i}"), ((tmp_path / "scale_mapper.log").read_text(), heard.diag)
+            assert wait_for(lambda i=i: heard.get("frames_processed") >= i + 1, 120, proc, f"frame {i}"), ((tmp_path / "scale_mapper.log").read_text(), heard.diag)
 
         def both_rooms(msgs):
             if not msgs:

@@ -20,7 +20,12 @@ pytestmark = pytest.mark.ros
 
 FRAMES = 5
 REMAP = {"image": "/e2e/image", "depth": "/e2e/depth", "camera_info": "/e2e/camera_info", "pose": "/e2e/pose"}
-BAG_TO_NODE = {"/camera/color/image_raw": "/e2e/image", "/camera/depth/image_raw": "/e2e/depth", "/camera/color/camera_info": "/e2e/camera_info", "/camera/pose": "/e2e/pose"}
+BAG_TO_NODE = {
+    "/camera/color/image_raw": "/e2e/image",
+    "/camera/depth/image_raw": "/e2e/depth",
+    "/camera/color/camera_info": "/e2e/camera_info",
+    "/camera/pose": "/e2e/pose",
+}
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +40,9 @@ def scene(tmp_path_factory):
     import torch
 
     from bags.convert import convert_sequence
+    from tgsformer_core.data.synthetic import generate_dataset
     from tgsformer_core.models.checkpoint import save_checkpoint
     from tgsformer_core.models.config import load_preset
-    from tgsformer_core.data.synthetic import generate_dataset
     from tgsformer_core.models.tgsformer import TGSFormer
 
     root = tmp_path_factory.mktemp("e2e")
@@ -106,9 +111,16 @@ def played(scene, mapper, ros):
     node, ctx = ros
     clouds: dict[int, dict] = {}
     frames: list[str] = []
-    node.create_subscription(PointCloud2, "/e2e_mapper/occupancy", lambda m: (clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), frames.append(m.header.frame_id)), 10)
+    node.create_subscription(
+        PointCloud2,
+        "/e2e_mapper/occupancy",
+        lambda m: (clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), frames.append(m.header.frame_id)),
+        10,
+    )
     diag = Diag(node)
-    assert wait_for(lambda: node.count_subscribers("/e2e/image") >= 1 and node.count_subscribers("/e2e/pose") >= 1, 90, mapper, "the mapper's subscriptions"), (scene["root"] / "mapper.log").read_text()
+    assert wait_for(lambda: node.count_subscribers("/e2e/image") >= 1 and node.count_subscribers("/e2e/pose") >= 1, 90, mapper, "the mapper's subscriptions"), (
+        scene["root"] / "mapper.log"
+    ).read_text()
     player = BagPlayer(scene["bag"], node=node, remap=BAG_TO_NODE, rate=1.0, publish_clock=True, services=False)
     assert player.wait_for_subscribers(timeout_s=30, topics=list(REMAP.values()))
     time.sleep(0.5)

@@ -122,6 +122,8 @@ def test_odometry_of_base_link_in_odom_is_composed_with_tf(scene, domain):
     offline pipeline's at the true camera pose), and a pose in a frame TF does not know is dropped
     as ``dropped_pose_frame_mismatch`` instead of being used as map."""
     import torch
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
     from tf2_msgs.msg import TFMessage
@@ -131,8 +133,6 @@ def test_odometry_of_base_link_in_odom_is_composed_with_tf(scene, domain):
     from msg_conversions.images import msg_from_depth_mm, msg_from_rgb
     from msg_conversions.pointcloud import occupancy_from_msg
     from msg_conversions.poses import msg_from_T
-    from nav_msgs.msg import Odometry
-    from diagnostic_msgs.msg import DiagnosticArray
     from tgsformer_core.runtime.pipeline import MappingPipeline
 
     node_name = "odom_mapper"

@@ -143,6 +143,6 @@ def test_build_script_names_the_missing_tools(tmp_path, monkeypatch):
 
 def test_build_script_skips_when_tf2_msgs_imports():
     path, _ = _build_script()
-    proc = subprocess.run([sys.executable, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "already importable" in proc.stdout and "nothing to build" in proc.stdout

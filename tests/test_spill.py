@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 from tgsformer_core.geometry.gaussians import GaussianSet
 from tgsformer_core.mapping.memory import GaussianMemory
 from tgsformer_core.mapping.spill import SpillConfig, SpillError, SpillStore
-
-from _gaussian_fixtures import one_thread, random_gaussians  # noqa: F401  (one_thread: autouse)
 
 
 def _set(rng, n, lo, hi, D=0) -> GaussianSet:
@@ -141,8 +140,8 @@ def test_save_load_with_spilled_shards(tmp_path):
     _assert_bit_equal(_by_key(other.all_gaussians()), everything)
     c1, l1, _, _ = other.global_map()
     assert len(c0) > 100
-    k0 = {tuple(np.floor(c / 0.08).astype(int)): l for c, l in zip(c0.astype(np.float64), l0)}
-    k1 = {tuple(np.floor(c / 0.08).astype(int)): l for c, l in zip(c1.astype(np.float64), l1)}
+    k0 = {tuple(np.floor(c / 0.08).astype(int)): lab for c, lab in zip(c0.astype(np.float64), l0)}
+    k1 = {tuple(np.floor(c / 0.08).astype(int)): lab for c, lab in zip(c1.astype(np.float64), l1)}
     assert k0 == k1
     # paging in on the loaded map deletes only its working copies, never the saved shards
     other.spill.page_in_all()

@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_bags_run import bag  # noqa: F401  (the same small synthetic bag fixture)
 
 from tgsformer_core.runtime import threads as th
-from test_bags_run import bag  # noqa: F401  (the same small synthetic bag fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 

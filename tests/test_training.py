@@ -28,7 +28,9 @@ def data(tmp_path_factory) -> Path:
 
 
 def small(data: Path, out: Path, **kw) -> TrainConfig:
-    base = dict(data_root=str(data), out_dir=str(out), steps=4, batch_size=1, log_every=1, checkpoint_every=100, warmup_steps=1, progress=False, threads=1, augment=True)
+    base = dict(
+        data_root=str(data), out_dir=str(out), steps=4, batch_size=1, log_every=1, checkpoint_every=100, warmup_steps=1, progress=False, threads=1, augment=True
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -169,20 +171,62 @@ def test_class_weights_from_a_tiny_split_equal_a_hand_computation(tmp_path, caps
 
 def _torchrun(args: list[str], nproc: int, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
     env = dict(os.environ, OMP_NUM_THREADS="1", MASTER_ADDR="127.0.0.1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}", "--master_addr=127.0.0.1", f"--master_port={29500 + os.getpid() % 1000}", *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        f"--nproc_per_node={nproc}",
+        "--master_addr=127.0.0.1",
+        f"--master_port={29500 + os.getpid() % 1000}",
+        *args,
+    ]
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def test_torchrun_two_processes_train_and_evaluate_like_one(data, tmp_path):
     run = tmp_path / "ddp"
-    r = _torchrun(["-m", "tgsformer_core.training.train", "--data", str(data), "--out", str(run), "--steps", "2", "--batch-size", "1", "--log-every", "1", "--no-progress", "--threads", "1"], 2, tmp_path)
+    r = _torchrun(
+        [
+            "-m",
+            "tgsformer_core.training.train",
+            "--data",
+            str(data),
+            "--out",
+            str(run),
+            "--steps",
+            "2",
+            "--batch-size",
+            "1",
+            "--log-every",
+            "1",
+            "--no-progress",
+            "--threads",
+            "1",
+        ],
+        2,
+        tmp_path,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     ckpt = run / "checkpoint"
     assert (ckpt / "model.safetensors").is_file()
-    ev = ["-m", "tgsformer_core.evaluation.evaluate", "--data", str(data), "--checkpoint", str(ckpt), "--protocol", "both", "--max-frames", "3", "--no-progress"]
+    ev = [
+        "-m",
+        "tgsformer_core.evaluation.evaluate",
+        "--data",
+        str(data),
+        "--checkpoint",
+        str(ckpt),
+        "--protocol",
+        "both",
+        "--max-frames",
+        "3",
+        "--no-progress",
+    ]
     r2 = _torchrun(ev + ["--out", str(tmp_path / "ev2")], 2, tmp_path)
     assert r2.returncode == 0, r2.stdout[-3000:] + r2.stderr[-3000:]
-    r1 = subprocess.run([sys.executable, *ev, "--out", str(tmp_path / "ev1")], capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    r1 = subprocess.run(
+        [sys.executable, *ev, "--out", str(tmp_path / "ev1")], capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1")
+    )
     assert r1.returncode == 0, r1.stdout[-3000:] + r1.stderr[-3000:]
     one = json.loads((tmp_path / "ev1" / "results.json").read_text())
     two = json.loads((tmp_path / "ev2" / "results.json").read_text())

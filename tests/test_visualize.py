@@ -17,10 +17,10 @@ import torch
 rr = pytest.importorskip("rerun")
 pa = pytest.importorskip("pyarrow")
 
-from tgsformer_core.viz import rerun_sink as vis  # noqa: E402
 from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX, PALETTE  # noqa: E402
 from tgsformer_core.geometry.grid import VoxelGrid  # noqa: E402
 from tgsformer_core.viz import RerunVisualizer, occupied_voxels, subsample_indices  # noqa: E402
+from tgsformer_core.viz import rerun_sink as vis  # noqa: E402
 
 H, W = 24, 32
 STAMP0_NS = 1_700_000_000_123_456_789  # odd nanoseconds: sensor_time must survive exactly
@@ -65,7 +65,7 @@ def _log_run(v: RerunVisualizer, n_map: int = 300) -> dict:
     return logged
 
 
-def _read(path: Path) -> dict[str, list[tuple[bool, "pa.RecordBatch"]]]:
+def _read(path: Path) -> dict[str, list[tuple[bool, pa.RecordBatch]]]:
     """entity path -> [(is_static, record batch)] for the recording in ``path``."""
     out = defaultdict(list)
     for ch in rr.chunk.RrdReader(path).stream():
@@ -132,7 +132,7 @@ def test_logged_values_round_trip(saved_run):
     for i, m in _rows(cam, "Transform3D:mat3x3").items():
         # rerun stores 3x3 matrices column-major
         np.testing.assert_allclose(np.array(m[0]).reshape(3, 3).T, _pose(i)[:3, :3], atol=1e-6)
-    for i, k in _rows(cam, "Pinhole:image_from_camera").items():
+    for k in _rows(cam, "Pinhole:image_from_camera").values():
         np.testing.assert_allclose(np.array(k[0]).reshape(3, 3).T, K, atol=1e-6)
     assert all(r[0] == [W, H] for r in _rows(cam, "Pinhole:resolution").values())
     assert all(r[0] == [3, 2, 5] for r in _rows(cam, "Pinhole:camera_xyz").values())  # RDF: Right, Down, Forward

@@ -34,7 +34,17 @@ _PUBLIC = {
     "MappingPipeline": "tgsformer_core.runtime.pipeline",
 }
 
-__all__ = sorted(_PUBLIC)
+__all__ = [
+    "Frame",
+    "GaussianMemory",
+    "GaussianSet",
+    "MappingPipeline",
+    "TGSFormer",
+    "VoxelGrid",
+    "primitive_confidence",
+    "splat_to_grid",
+    "voxel_fusion",
+]  # == sorted(_PUBLIC); a test checks
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from tgsformer_core.geometry.cavf import voxel_fusion

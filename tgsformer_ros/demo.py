@@ -54,7 +54,22 @@ def input_topics(with_tf: bool = False) -> dict[str, str]:
 
 
 def mapper_command(rrd: Path, map_path: Path, checkpoint: str | None, extra: list[str] | None = None, with_tf: bool = False, threads: int = 0) -> list[str]:
-    cmd = [sys.executable, "-m", "tgsformer_ros.mapper", "--ros-args", "-p", "use_sim_time:=true", "-p", f"rerun:=save:{rrd}", "-p", f"map_path:={map_path}", "-p", "queue_size:=8", "-p", f"threads:={int(threads)}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tgsformer_ros.mapper",
+        "--ros-args",
+        "-p",
+        "use_sim_time:=true",
+        "-p",
+        f"rerun:=save:{rrd}",
+        "-p",
+        f"map_path:={map_path}",
+        "-p",
+        "queue_size:=8",
+        "-p",
+        f"threads:={int(threads)}",
+    ]
     if checkpoint:
         cmd += ["-p", f"checkpoint:={checkpoint}"]
     if with_tf:
@@ -97,8 +112,8 @@ def score_saved_map(map_path: Path, global_pkl: Path) -> dict[str, Any]:
 
     from tgsformer_core.data.embodied import load_global_package
     from tgsformer_core.evaluation.evaluate import score_global
-    from tgsformer_core.mapping.memory import GaussianMemory
     from tgsformer_core.evaluation.metrics import SSCMetrics
+    from tgsformer_core.mapping.memory import GaussianMemory
 
     frames_dir = next((global_pkl.parent.parent / "streme_occ_new_package").glob("*/"), None)
     labels, grid, masks = load_global_package(global_pkl, frames_dir=frames_dir)
@@ -111,7 +126,17 @@ def score_saved_map(map_path: Path, global_pkl: Path) -> dict[str, Any]:
     return {"metrics": metrics.compute(), "memory_primitives": len(mem), "memory_bytes": mem.nbytes()}
 
 
-def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames: int = 30, fps: float = 3.0, timeout_s: float = 240.0, progress: bool = True, with_tf: bool = False, threads: int = 0) -> dict[str, Any]:
+def run_demo(
+    out: Path,
+    rate: float = 1.0,
+    checkpoint: str | None = None,
+    frames: int = 30,
+    fps: float = 3.0,
+    timeout_s: float = 240.0,
+    progress: bool = True,
+    with_tf: bool = False,
+    threads: int = 0,
+) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -213,12 +238,25 @@ def run_demo(out: Path, rate: float = 1.0, checkpoint: str | None = None, frames
         node.destroy_node()
         rclpy.try_shutdown()
     scored = score_saved_map(map_path, global_pkl)
-    result.update({"iou": scored["metrics"]["iou"], "miou": scored["metrics"]["miou"], "memory_primitives": scored["memory_primitives"], "memory_mb": scored["memory_bytes"] / 2**20, "rrd": str(rrd), "seconds": time.monotonic() - t_start})
+    result.update(
+        {
+            "iou": scored["metrics"]["iou"],
+            "miou": scored["metrics"]["miou"],
+            "memory_primitives": scored["memory_primitives"],
+            "memory_mb": scored["memory_bytes"] / 2**20,
+            "rrd": str(rrd),
+            "seconds": time.monotonic() - t_start,
+        }
+    )
     try:
         from tgsformer_core.viz import render_preview_from_rrd
 
-        result["preview_png"] = str(render_preview_from_rrd(rrd, out / "preview.png", f"tgsformer demo: IoU {100 * result['iou']:.1f}, mIoU {100 * result['miou']:.1f} (embodied protocol)"))
-    except Exception as e:  # a picture is a nicety; the demo's result stands without it
+        result["preview_png"] = str(
+            render_preview_from_rrd(
+                rrd, out / "preview.png", f"tgsformer demo: IoU {100 * result['iou']:.1f}, mIoU {100 * result['miou']:.1f} (embodied protocol)"
+            )
+        )
+    except Exception as e:  # noqa: BLE001 -- a picture is a nicety; the demo's result stands without it
         print(f"demo: could not render the preview picture: {e}", file=sys.stderr)
     print("[5/5] done\n")
     print(format_table(scored["metrics"], "demo room, embodied protocol (the node's saved map vs ground truth)"))
@@ -241,12 +279,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped tiny model)")
     p.add_argument("--threads", type=int, default=0, help="the mapper's torch / OpenMP threads (its 'threads' parameter; 0 = OMP_NUM_THREADS, else 1)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
-    p.add_argument("--tf", action="store_true", help="camera pose from /tf + /tf_static (pose_source:=tf) instead of the pose topic; needs tf2_msgs (make venv builds it)")
+    p.add_argument(
+        "--tf", action="store_true", help="camera pose from /tf + /tf_static (pose_source:=tf) instead of the pose topic; needs tf2_msgs (make venv builds it)"
+    )
     args = p.parse_args(argv)
     if args.threads < 0:
         p.error(f"--threads: expected an int >= 0, got {args.threads}")
     try:
-        run_demo(Path(args.out), rate=args.rate, checkpoint=args.checkpoint, frames=args.frames, fps=args.fps, progress=args.progress, with_tf=args.tf, threads=args.threads)
+        run_demo(
+            Path(args.out),
+            rate=args.rate,
+            checkpoint=args.checkpoint,
+            frames=args.frames,
+            fps=args.fps,
+            progress=args.progress,
+            with_tf=args.tf,
+            threads=args.threads,
+        )
     except RuntimeError as e:
         print(str(e), file=sys.stderr)
         return 1

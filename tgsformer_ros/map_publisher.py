@@ -34,7 +34,8 @@ import math
 import threading
 import time
 from collections import deque
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from visualization_msgs.msg import MarkerArray
@@ -153,7 +154,19 @@ class MapPublisher:
             map); its failure is counted as ``publish_errors`` like the map's own.
     """
 
-    def __init__(self, pipeline, lock: threading.Lock, publish: Callable, pubs: dict[str, Any], cfg: Callable, now: Callable, count: Callable[[str], None], log, viz=None, on_published: Callable | None = None) -> None:
+    def __init__(
+        self,
+        pipeline,
+        lock: threading.Lock,
+        publish: Callable,
+        pubs: dict[str, Any],
+        cfg: Callable,
+        now: Callable,
+        count: Callable[[str], None],
+        log,
+        viz=None,
+        on_published: Callable | None = None,
+    ) -> None:
         self.pipeline = pipeline
         self.lock = lock
         self._publish = publish
@@ -173,7 +186,16 @@ class MapPublisher:
         self._thread: threading.Thread | None = None
         self._stats_lock = threading.Lock()
         self._publish_ms: deque[float] = deque(maxlen=100)
-        self.stats: dict[str, Any] = {"map_publishes": 0, "map_blocks": 0, "map_voxels": 0, "map_changed_blocks": 0, "map_publish_ms": 0.0, "map_gather_ms": 0.0, "map_marker_decimation": 1, "map_markers": 0}
+        self.stats: dict[str, Any] = {
+            "map_publishes": 0,
+            "map_blocks": 0,
+            "map_voxels": 0,
+            "map_changed_blocks": 0,
+            "map_publish_ms": 0.0,
+            "map_gather_ms": 0.0,
+            "map_marker_decimation": 1,
+            "map_markers": 0,
+        }
         self.published = threading.Event()
         """Set after each publish (tests wait on it)."""
 
@@ -251,7 +273,10 @@ class MapPublisher:
                 full = True
             if k != msgs.decimation:
                 if k > 1:
-                    self._log.warning("map_marker_decimation", f"~/map_markers: {bm.n_voxels} voxels exceed max_marker_voxels={msgs.max_marker_voxels}: drawing every {k}-th voxel of each block")
+                    self._log.warning(
+                        "map_marker_decimation",
+                        f"~/map_markers: {bm.n_voxels} voxels exceed max_marker_voxels={msgs.max_marker_voxels}: drawing every {k}-th voxel of each block",
+                    )
                 msgs.decimation = k
             if changed or full:
                 arr, _ = msgs.markers(bm, changed, minc, stamp, full=full)

@@ -75,7 +75,6 @@ from tgsformer_core.runtime.projection import FreeSpace2D, changed_window, class
 from tgsformer_core.runtime.tf_tree import TF_UNCONNECTED, TfError, camera_pose_from_tf, camera_pose_from_topic
 
 from . import dds
-
 from .diagnostics import Health, ProblemLog, diagnostic_array
 from .map_paths import MapPathError, check_map_name, resolve_map_file, startup_map_location
 from .map_publisher import MapPublisher
@@ -123,7 +122,9 @@ class MapperNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"mapper ready: preset image {self.pipeline.image_hw[1]}x{self.pipeline.image_hw[0]}, depth {'required' if self.pipeline.needs_depth else 'optional'}, "
-            f"pose_source {self.cfg.pose_source}{'' if self.cfg.pose_source == 'tf' else ' (' + self.cfg.pose_type + ')'}, TF {self.tf.backend if self.tf else 'unavailable (no tf2_msgs)'}, map_frame '{self.cfg.map_frame}', frame_policy {self.cfg.frame_policy}, inputs {self.resolve_topic_name('image')}, "
+            f"pose_source {self.cfg.pose_source}{'' if self.cfg.pose_source == 'tf' else ' (' + self.cfg.pose_type + ')'}, "
+            f"TF {self.tf.backend if self.tf else 'unavailable (no tf2_msgs)'}, map_frame '{self.cfg.map_frame}', "
+            f"frame_policy {self.cfg.frame_policy}, inputs {self.resolve_topic_name('image')}, "
             f"{self.resolve_topic_name('depth')}, {self.resolve_topic_name('camera_info')}, {self.resolve_topic_name('pose')}"
         )
 
@@ -203,7 +204,13 @@ class MapperNode(Node):
 
             configure_threads(self.cfg.threads)
             try:
-                pipeline = MappingPipeline.from_checkpoint(self.cfg.checkpoint or None, device=self.cfg.device, preset=self.cfg.preset, min_confidence=self.cfg.min_confidence, keep_gaussians=self.cfg.publish_gaussians)
+                pipeline = MappingPipeline.from_checkpoint(
+                    self.cfg.checkpoint or None,
+                    device=self.cfg.device,
+                    preset=self.cfg.preset,
+                    min_confidence=self.cfg.min_confidence,
+                    keep_gaussians=self.cfg.publish_gaussians,
+                )
             except (FileNotFoundError, ValueError, RuntimeError) as e:
                 raise StartupError(f"cannot load the model (checkpoint={self.cfg.checkpoint!r}, preset={self.cfg.preset!r}): {type(e).__name__}: {e}") from e
         if self.cfg.spill_config().bounded:
@@ -213,7 +220,9 @@ class MapperNode(Node):
         self.health = Health(self.cfg.diagnostics_window_s, self.cfg.input_timeout_s)
         self.problems = ProblemLog(self.get_logger(), self.cfg.log_period_s)
         self._init_tf()
-        self.sync = FrameSync(self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose, camera_pose=self._camera_pose, tf_only=self.cfg.pose_source == "tf")
+        self.sync = FrameSync(
+            self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose, camera_pose=self._camera_pose, tf_only=self.cfg.pose_source == "tf"
+        )
         self.free_space = FreeSpace2D(self.cfg.projection_resolution_m, self.cfg.projection_min_z_m, self.cfg.projection_max_z_m)
         self._projected_prev = None
         self.store = MapStore(pipeline, self._model_lock, self.get_logger())
@@ -238,7 +247,13 @@ class MapperNode(Node):
         self._sensor_group = ReentrantCallbackGroup()  # sensor callbacks drain beside services / timers
         if not tf2_msgs_available():
             if self.cfg.pose_source == "tf":
-                raise StartupError(str(TfUnavailableError("pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_tf2_msgs.py), or source a ROS 2 install")))
+                raise StartupError(
+                    str(
+                        TfUnavailableError(
+                            "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_tf2_msgs.py), or source a ROS 2 install"
+                        )
+                    )
+                )
             return
         self.tf = TfListener(self, self.cfg.tf_cache_s, self.cfg.time_jump_back_s, on_problem=self._warn, callback_group=self._sensor_group)
 
@@ -298,7 +313,9 @@ class MapperNode(Node):
         n = max(len(msg.data), msg.step * msg.height)
         if n <= self.cfg.max_image_bytes:
             return False
-        self._warn(f"dropped_oversize_{kind}", f"{kind} dropped: {msg.width}x{msg.height} {msg.encoding} is {n} bytes, over max_image_bytes={self.cfg.max_image_bytes}")
+        self._warn(
+            f"dropped_oversize_{kind}", f"{kind} dropped: {msg.width}x{msg.height} {msg.encoding} is {n} bytes, over max_image_bytes={self.cfg.max_image_bytes}"
+        )
         return True
 
     def _create_subscriptions(self) -> None:
@@ -312,7 +329,12 @@ class MapperNode(Node):
 
     def _sub(self, name: str, msg_type, callback, qos) -> None:
         """A sensor subscription in the reentrant group, counting samples DDS reports lost (``lost_<name>``)."""
-        events = SubscriptionEventCallbacks(message_lost=lambda info, n=name: self._warn(f"lost_{n}", f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in the README)"))
+        events = SubscriptionEventCallbacks(
+            message_lost=lambda info, n=name: self._warn(
+                f"lost_{n}",
+                f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in the README)",
+            )
+        )
         try:
             self.create_subscription(msg_type, name, callback, qos, callback_group=self._sensor_group, event_callbacks=events)
         except UnsupportedEventTypeError:
@@ -328,7 +350,10 @@ class MapperNode(Node):
             self._warn("bad_image_encoding", f"image dropped: {e}")
             return
         if msg.height == 0 or msg.width == 0 or msg.step < msg.width * bpp or len(msg.data) < msg.step * msg.height:
-            self._warn("bad_image_data", f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}")
+            self._warn(
+                "bad_image_data",
+                f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}",
+            )
             return
         for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns(), nbytes=len(msg.data)):
             self._warn(d.reason.value, d.detail)
@@ -524,7 +549,10 @@ class MapperNode(Node):
                 self.pipeline.reset()
                 self.pose_gate.reset()
                 self.sync.forget_mapped()  # a frame the gates reject below must not reset again
-            self._warn(Reason.TIME_JUMP.value, f"time went backwards (a looped bag?): stamp {fr.stamp_ns} is more than time_jump_back_s={self.cfg.time_jump_back_s} before the last mapped frame: the map was reset")
+            self._warn(
+                Reason.TIME_JUMP.value,
+                f"time went backwards (a looped bag?): stamp {fr.stamp_ns} is more than time_jump_back_s={self.cfg.time_jump_back_s} before the last mapped frame: the map was reset",
+            )
         if not self._plausible(fr, depth):
             return
         t0 = time.monotonic()
@@ -561,7 +589,15 @@ class MapperNode(Node):
         map frame, ``labels: [M]``)."""
         if not self.cfg.publish_projected_map:
             return
-        grid = project_map(centers, labels, self.free_space.cells(), self.cfg.projection_resolution_m, self.cfg.projection_min_z_m, self.cfg.projection_max_z_m, class_ids(self.cfg.projection_exclude_classes))
+        grid = project_map(
+            centers,
+            labels,
+            self.free_space.cells(),
+            self.cfg.projection_resolution_m,
+            self.cfg.projection_min_z_m,
+            self.cfg.projection_max_z_m,
+            class_ids(self.cfg.projection_exclude_classes),
+        )
         self._publish(self.pub_projected, msg_from_grid(grid.data, grid.origin_xy, grid.resolution_m, stamp, self.cfg.map_frame))
         win = changed_window(self._projected_prev, grid)
         if win is not None:
@@ -576,17 +612,30 @@ class MapperNode(Node):
         if depth is not None:
             frac = self.pipeline.valid_depth_fraction(depth)
             if frac < self.cfg.min_valid_depth_fraction:
-                self._warn("dropped_low_valid_depth", f"frame not mapped: {100 * frac:.1f} % of its depth pixels have a return (min_valid_depth_fraction={self.cfg.min_valid_depth_fraction})")
+                self._warn(
+                    "dropped_low_valid_depth",
+                    f"frame not mapped: {100 * frac:.1f} % of its depth pixels have a return (min_valid_depth_fraction={self.cfg.min_valid_depth_fraction})",
+                )
                 return False
         with self._model_lock:
             d = self.pose_gate.check(fr.stamp_ns, fr.T_world_cam)
         if d.verdict is PoseVerdict.OUT_OF_RANGE:
-            self._warn("dropped_pose_out_of_range", f"frame not mapped: camera at {fr.T_world_cam[:3, 3].tolist()} is not finite or further than {self.pose_gate.max_abs_position_m:g} m from the map origin")
+            self._warn(
+                "dropped_pose_out_of_range",
+                f"frame not mapped: camera at {fr.T_world_cam[:3, 3].tolist()} is not finite or further than {self.pose_gate.max_abs_position_m:g} m from the map origin",
+            )
         elif d.verdict is PoseVerdict.REJECT:
-            self._warn("dropped_pose_jump", f"frame not mapped: the camera jumped {d.jump_m:.3g} m since the last mapped frame, more than max_jump_m + max_speed_m_s * dt = {d.allowed_m:.3g} m (accepted once {self.cfg.relocalize_frames} consecutive frames agree)")
+            self._warn(
+                "dropped_pose_jump",
+                f"frame not mapped: the camera jumped {d.jump_m:.3g} m since the last mapped frame, more than max_jump_m + max_speed_m_s * dt = "
+                f"{d.allowed_m:.3g} m (accepted once {self.cfg.relocalize_frames} consecutive frames agree)",
+            )
         elif d.verdict is PoseVerdict.RELOCALIZED:
             self.health.count("pose_relocalized")
-            self.problems.warning("pose_relocalized", f"relocalisation: the camera jumped {d.jump_m:.3g} m and {self.cfg.relocalize_frames} consecutive frames agree: mapping at the new place")
+            self.problems.warning(
+                "pose_relocalized",
+                f"relocalisation: the camera jumped {d.jump_m:.3g} m and {self.cfg.relocalize_frames} consecutive frames agree: mapping at the new place",
+            )
         return d.accepted
 
     def _make_visualizer(self, spec: str):
@@ -602,7 +651,13 @@ class MapperNode(Node):
         try:
             self.viz.log_frame(result.frame_index, result.stamp_ns, rgb, depth, K, T)
             self.viz.log_local_occupancy(result.centers, result.labels)
-            self.viz.log_scalars(latency_ms=latency_ms, worker_ms=worker_ms, primitives=result.n_fused, memory_primitives=result.memory_primitives, memory_mb=result.memory_bytes / 2**20)
+            self.viz.log_scalars(
+                latency_ms=latency_ms,
+                worker_ms=worker_ms,
+                primitives=result.n_fused,
+                memory_primitives=result.memory_primitives,
+                memory_mb=result.memory_bytes / 2**20,
+            )
         except Exception as e:  # noqa: BLE001 -- visualisation never stops the mapping
             self._warn("rerun_errors", f"rerun logging failed: {e}")
 

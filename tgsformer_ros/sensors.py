@@ -11,7 +11,7 @@ dropped (``dropped_depth_unregistered``) with the reason, unless TF says the two
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

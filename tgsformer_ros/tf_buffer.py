@@ -12,7 +12,8 @@ Either way :meth:`TfListener.lookup` answers ``T_target_source [4, 4]`` at a sta
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from rclpy.node import Node
@@ -55,7 +56,15 @@ class TfListener:
         TfUnavailableError: tf2_msgs is not importable.
     """
 
-    def __init__(self, node: Node, cache_time_s: float = 10.0, jump_back_s: float = 1.0, on_problem: Callable[[str, str], None] | None = None, use_tf2_ros: bool | None = None, callback_group=None) -> None:
+    def __init__(
+        self,
+        node: Node,
+        cache_time_s: float = 10.0,
+        jump_back_s: float = 1.0,
+        on_problem: Callable[[str, str], None] | None = None,
+        use_tf2_ros: bool | None = None,
+        callback_group=None,
+    ) -> None:
         try:
             from tf2_msgs.msg import TFMessage
         except ImportError as e:

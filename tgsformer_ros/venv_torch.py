@@ -70,7 +70,7 @@ def isolated_env() -> dict[str, str]:
 def pick(python: str, spec: str, extra: list[str], env: dict[str, str] | None = None) -> dict | None:
     """What ``pip install --no-deps spec`` would install (metadata only): {'version', 'url', 'cuda_deps'}."""
     cmd = [python, "-m", "pip", "install", "--dry-run", "--ignore-installed", "--no-deps", "--quiet", "--report", "-", spec, *extra]
-    proc = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         return None
     item = json.loads(proc.stdout)["install"][0]
@@ -85,7 +85,7 @@ def _applying(python: str, requirements: list[str]) -> list[str]:
         "reqs = json.loads(sys.argv[1])\n"
         "print(json.dumps([r for r in reqs if Requirement(r).marker is None or Requirement(r).marker.evaluate({'extra': ''})]))"
     )
-    proc = subprocess.run([python, "-c", code, json.dumps(requirements)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run([python, "-c", code, json.dumps(requirements)], capture_output=True, text=True)
     if proc.returncode != 0:
         raise TorchInstallError(f"cannot evaluate torch's requirement markers: {proc.stderr.strip()[-500:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -9,12 +9,11 @@ loaders use in their ``vox2pix``).
 from __future__ import annotations
 
 import numpy as np
-
-from tgsformer_core.geometry.conventions import scale_intrinsics  # noqa: F401  (re-exported for the loaders)
 import torch
 from torch import Tensor
 
 from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.conventions import scale_intrinsics  # noqa: F401  (re-exported for the loaders)
 
 SCANNET_FX_640: float = 577.87
 """ScanNet colour focal length (pixels) once the 1296x968 image is resized to 640x480."""

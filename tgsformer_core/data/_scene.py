@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tgsformer_core.errors import InputError
+
 CEILING, FLOOR, WALL, WINDOW, CHAIR, BED, SOFA, TABLE, TVS, FURNITURE, OBJECTS = range(1, 12)
 
 PAINT_PRIORITY: dict[int, int] = {
@@ -79,7 +81,7 @@ class BoxSet:
         return int(self.center.shape[0])
 
     @staticmethod
-    def from_list(items: list[dict]) -> "BoxSet":
+    def from_list(items: list[dict]) -> BoxSet:
         def col(key, shape, dtype=np.float64):
             if not items:
                 return np.zeros((0,) + shape, dtype=dtype)
@@ -658,7 +660,7 @@ def build_room(
 ) -> Room:
     """Sample one furnished room of floor plan ``shape`` (one of :data:`ROOM_SHAPES`)."""
     if shape not in ROOM_SHAPES:
-        raise ValueError(f"shape: expected one of {ROOM_SHAPES}, got {shape!r}")
+        raise InputError(f"shape: expected one of {ROOM_SHAPES}, got {shape!r}")
     if shape == "corridor":
         Lx, Ly = _snap(rng.uniform(1.4, 2.4)), _snap(rng.uniform(5.0, 9.0))
         if rng.random() < 0.5:
@@ -748,7 +750,7 @@ def build_room(
         if rng.random() < 0.7:
             if rng.random() < 0.5:
                 parts, W, D = _wall_tv(rng)
-                for anchor, yaw, lrect in placer.wall_pose(W, 0.3):
+                for anchor, yaw, _lrect in placer.wall_pose(W, 0.3):
                     wparts, rect = placer._world(parts, anchor, yaw, (-W / 2, 0.0, W / 2, 0.3))
                     if placer._fits(rect):
                         placer.commit(wparts, rect, footprint=False)

@@ -16,7 +16,6 @@ from tgsformer_core.data._camera import look_rotation, pose_matrix
 from tgsformer_core.data._scene import Room
 from tgsformer_core.errors import InputError
 
-
 PITCH_MODES: dict[str, tuple[float, float]] = {"down": (0.15, 0.5), "level": (-0.1, 0.12), "up": (-0.45, -0.12)}
 """Per-scene base pitch ranges (radians, positive = looking down) of each mode."""
 
@@ -115,7 +114,7 @@ def camera_trajectory(
     (uniform if None); the default ``("down",)`` is the original ScanNet-like capture."""
     for m in pitch_modes:
         if m not in PITCH_MODES:
-            raise ValueError(f"pitch_modes: expected names from {sorted(PITCH_MODES)}, got {m!r}")
+            raise InputError(f"pitch_modes: expected names from {sorted(PITCH_MODES)}, got {m!r}")
     if n_frames < 1:
         raise InputError(f"n_frames: expected >= 1, got {n_frames}")
     xy = _path(room, rng, n_frames)

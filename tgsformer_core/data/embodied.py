@@ -51,7 +51,6 @@ from tgsformer_core.data._io import (
     read_pickle,
     require,
 )
-from tgsformer_core.errors import DataError
 
 log = logging.getLogger("tgsformer.data")
 

@@ -37,7 +37,6 @@ from torch.utils.data import Dataset
 
 from tgsformer_core.data._formats import OCC_LIST_CANDIDATES, resolve_occ_root
 from tgsformer_core.data._io import DataError, load_frame, n_occupied
-from tgsformer_core.errors import DataError
 from tgsformer_core.mapping.frame import Frame
 
 log = logging.getLogger("tgsformer.data")
@@ -121,7 +120,7 @@ class OccScanNetDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.list_file = Path(list_file) if list_file is not None else find_split_list(self.root, split, variant)
-        refs = [r for r in (parse_list_line(l) for l in self.list_file.read_text().splitlines()) if r is not None]
+        refs = [r for r in (parse_list_line(line) for line in self.list_file.read_text().splitlines()) if r is not None]
         self.refs: list[FrameRef] = sorted(set(refs), key=_frame_key)
         self._bad: set[int] = set()
         self._index_scenes()

@@ -65,7 +65,6 @@ import torch
 from PIL import Image
 
 from tgsformer_core.classes import IGNORE_INDEX
-from tgsformer_core.errors import InputError
 from tgsformer_core.data._camera import default_intrinsics, grid_fov_mask
 from tgsformer_core.data._formats import (
     LOCAL_DIMS,
@@ -82,6 +81,7 @@ from tgsformer_core.data._render import DepthModel, render_frame
 from tgsformer_core.data._scene import Room, build_room
 from tgsformer_core.data._trajectory import camera_trajectory
 from tgsformer_core.data._voxelize import voxelize_room
+from tgsformer_core.errors import InputError
 
 SPLIT_IDS: dict[str, int] = {"train": 0, "val": 1}
 VAL_SCENE_OFFSET: int = 9000
@@ -149,7 +149,7 @@ of the first world (rectangular rooms, 1.2-1.6 m, looking down; the rest of the 
 def world_config(name: str, **kw) -> SyntheticConfig:
     """The :class:`SyntheticConfig` of world ``name`` (see :data:`WORLDS`), with ``kw`` on top."""
     if name not in WORLDS:
-        raise ValueError(f"world: expected one of {sorted(WORLDS)}, got {name!r}")
+        raise InputError(f"world: expected one of {sorted(WORLDS)}, got {name!r}")
     return SyntheticConfig(**{**WORLDS[name], **kw})
 
 
@@ -214,7 +214,7 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
     else:
         w = np.ones(len(shapes)) if cfg.room_shape_weights is None else np.asarray(cfg.room_shape_weights, dtype=np.float64)
         if w.shape != (len(shapes),):
-            raise ValueError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
+            raise InputError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
     room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape)
     poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
@@ -308,8 +308,8 @@ def _write_lists(out_dir: Path, results: list[dict]) -> None:
         all_lines = [frame_pkl_relpath(r["scene"], f) for r in rs for f in r["frames"]]
         kept = [frame_pkl_relpath(r["scene"], f) for r in rs for f, n in zip(r["frames"], r["occupied"]) if n > 0]
         phase = embodied_phase(split)
-        (occ_root / f"{split}_subscenes.txt").write_text("".join(l + "\n" for l in all_lines))
-        (occ_root / f"{phase}_final.txt").write_text("".join(l + "\n" for l in kept))
+        (occ_root / f"{split}_subscenes.txt").write_text("".join(line + "\n" for line in all_lines))
+        (occ_root / f"{phase}_final.txt").write_text("".join(line + "\n" for line in kept))
         emb_root.mkdir(parents=True, exist_ok=True)
         (emb_root / embodied_list_name(split)).write_text("".join(r["scene"] + "\n" for r in rs))
 

@@ -126,14 +126,14 @@ class SSCMetrics:
             raise InputError(f"counts: expected counts >= 0, got min {int(counts.min())}")
         self._cm = counts.detach().to("cpu", torch.int64).clone()
 
-    def merge(self, other: "SSCMetrics") -> "SSCMetrics":
+    def merge(self, other: SSCMetrics) -> SSCMetrics:
         """Add another accumulator's counts to this one (in place); returns self."""
         if not isinstance(other, SSCMetrics) or other.n_classes != self.n_classes or other.ignore_index != self.ignore_index:
             raise InputError(f"other: expected SSCMetrics with n_classes={self.n_classes}, ignore_index={self.ignore_index}")
         self._cm += other._cm
         return self
 
-    def all_reduce_(self) -> "SSCMetrics":
+    def all_reduce_(self) -> SSCMetrics:
         """Sum the counts over every process of ``torch.distributed`` (no-op when not initialised).
 
         Every rank must call it (a collective); afterwards every rank holds the split's totals.

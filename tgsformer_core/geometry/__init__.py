@@ -16,7 +16,7 @@ _PUBLIC = {
     "splat_to_grid": "tgsformer_core.geometry.splat",
     "voxel_fusion": "tgsformer_core.geometry.cavf",
 }
-__all__ = sorted(_PUBLIC)
+__all__ = ["GaussianSet", "VoxelGrid", "primitive_confidence", "splat_to_grid", "voxel_fusion"]  # == sorted(_PUBLIC)
 
 
 def __getattr__(name: str) -> Any:

@@ -3,7 +3,7 @@ y down), shared by the memory's field-of-view query and the metrics' frustum mas
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from torch import Tensor
 

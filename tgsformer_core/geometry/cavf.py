@@ -14,7 +14,7 @@ each voxel then holds a single member whose weight is exactly 1.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn

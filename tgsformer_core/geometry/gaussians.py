@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, fields
-from typing import Iterable, Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -157,7 +157,7 @@ class GaussianSet:
     def __post_init__(self) -> None:
         self._run_checks(values=not getattr(_value_checks, "deferred", False))
 
-    def validate(self) -> "GaussianSet":
+    def validate(self) -> GaussianSet:
         """Run every check of the constructor, values included (also inside
         :func:`value_checks_deferred`); returns self. Raises ``ValueError`` naming the field."""
         self._run_checks(values=True)
@@ -200,10 +200,10 @@ class GaussianSet:
     def __len__(self) -> int:
         return int(self.means.shape[0])
 
-    def _map(self, fn) -> "GaussianSet":
+    def _map(self, fn) -> GaussianSet:
         return GaussianSet(**{f.name: (None if getattr(self, f.name) is None else fn(getattr(self, f.name))) for f in fields(self)})
 
-    def __getitem__(self, index: Tensor | slice | int | Sequence[int]) -> "GaussianSet":
+    def __getitem__(self, index: Tensor | slice | int | Sequence[int]) -> GaussianSet:
         """Subset by a slice, a ``[K] int64`` index or an ``[N] bool`` mask (an int keeps the row)."""
         if isinstance(index, int):
             index = slice(index, index + 1 if index != -1 else None)
@@ -221,13 +221,13 @@ class GaussianSet:
     def feature_dim(self) -> int:
         return 0 if self.features is None else int(self.features.shape[1])
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "GaussianSet":
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> GaussianSet:
         return self._map(lambda t: t.to(device=device, dtype=dtype))
 
-    def detach(self) -> "GaussianSet":
+    def detach(self) -> GaussianSet:
         return self._map(lambda t: t.detach())
 
-    def replace(self, **changes: Tensor | None) -> "GaussianSet":
+    def replace(self, **changes: Tensor | None) -> GaussianSet:
         """A copy with some attributes replaced (validated again)."""
         kw = {f.name: getattr(self, f.name) for f in fields(self)}
         unknown = set(changes) - set(kw)
@@ -245,13 +245,13 @@ class GaussianSet:
         return sum(getattr(self, f.name).element_size() * getattr(self, f.name).numel() for f in fields(self) if getattr(self, f.name) is not None)
 
     @staticmethod
-    def empty(feature_dim: int = 0, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> "GaussianSet":
+    def empty(feature_dim: int = 0, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> GaussianSet:
         """A set with no Gaussians (``features`` is None when ``feature_dim == 0``)."""
         z = lambda *s: torch.zeros(*s, device=device, dtype=dtype)  # noqa: E731
         return GaussianSet(z(0, 3), z(0, 3) + 1, z(0, 4), z(0), z(0, N_OCCUPIED_CLASSES), z(0, feature_dim) if feature_dim else None)
 
     @staticmethod
-    def cat(sets: Iterable["GaussianSet"]) -> "GaussianSet":
+    def cat(sets: Iterable[GaussianSet]) -> GaussianSet:
         """Concatenate along N. Either every set has features of one width or none has."""
         sets = list(sets)
         if not sets:

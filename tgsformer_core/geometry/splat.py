@@ -128,7 +128,7 @@ class _GaussianTerms:
     inv_norm: Tensor  # [N] 1 / ((2 pi)^1.5 |Sigma|^0.5), 1/m^3
     probs: Tensor  # [N, C-1] softmax(c)
 
-    def take(self, idx: Tensor) -> "_GaussianTerms":
+    def take(self, idx: Tensor) -> _GaussianTerms:
         """Subset ``idx: [K] int64``."""
         return _GaussianTerms(*(getattr(self, f.name).index_select(0, idx) for f in fields(self)))
 
@@ -282,7 +282,7 @@ class _Columns:
     gauss: Tensor  # [L] int64 the column's Gaussian (index into the chunk's terms)
     table: Tensor  # [L, 5]: t0 (metres, first centre z - vertex z), base, Lambda_zz, a, 1/norm
 
-    def take(self, a: int, b: int) -> "_Columns":
+    def take(self, a: int, b: int) -> _Columns:
         return _Columns(self.flat0[a:b], self.count[a:b], self.gauss[a:b], self.table[a:b])
 
 

@@ -55,7 +55,7 @@ class Frame:
     def image_hw(self) -> tuple[int, int]:
         return int(self.image.shape[2]), int(self.image.shape[3])
 
-    def to(self, device: torch.device | str) -> "Frame":
+    def to(self, device: torch.device | str) -> Frame:
         return Frame(
             self.image.to(device),
             self.K.to(device),
@@ -64,7 +64,7 @@ class Frame:
             list(self.stamp_ns),
         )
 
-    def __getitem__(self, b: int) -> "Frame":
+    def __getitem__(self, b: int) -> Frame:
         """The ``b``-th frame as a batch of one."""
         sl = slice(b, b + 1)
         return Frame(

@@ -30,9 +30,10 @@ import logging
 import math
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal
 
 import torch
 from safetensors import safe_open
@@ -42,7 +43,7 @@ from torch import Tensor
 from tgsformer_core.checks import check_positive
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
 from tgsformer_core.errors import InputError, MapFileError
-from tgsformer_core.geometry.camera import check_image_hw, in_frustum, project_to_image  # noqa: F401  (re-exported: memory.in_frustum)
+from tgsformer_core.geometry.camera import check_image_hw, in_frustum, project_to_image
 from tgsformer_core.geometry.cavf import (
     keys_in_packing_range,
     pack_keys,
@@ -85,11 +86,11 @@ class MemoryChanges:
     """True: the memory was reset (or replaced) before these rows; every derived cache is stale."""
 
     @staticmethod
-    def empty(device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32, reset: bool = False) -> "MemoryChanges":
+    def empty(device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32, reset: bool = False) -> MemoryChanges:
         return MemoryChanges(torch.zeros(0, 3, device=device, dtype=dtype), torch.zeros(0, device=device, dtype=dtype), 0, 0, reset)
 
     @staticmethod
-    def cat(parts: "Sequence[MemoryChanges]") -> "MemoryChanges":
+    def cat(parts: Sequence[MemoryChanges]) -> MemoryChanges:
         """Concatenate in order; a reset in part ``i`` drops the rows of parts before it."""
         start = 0
         for i, c in enumerate(parts):
@@ -434,7 +435,7 @@ class GaussianMemory:
         cand = cand[inside]
         if pixel_valid is not None:
             if not isinstance(pixel_valid, Tensor) or pixel_valid.shape != (H, W) or pixel_valid.dtype != torch.bool:
-                raise ValueError(f"pixel_valid: expected a [{H}, {W}] bool tensor, got {getattr(pixel_valid, 'shape', type(pixel_valid).__name__)} {getattr(pixel_valid, 'dtype', '')}")
+                raise InputError(f"pixel_valid: expected a [{H}, {W}] bool tensor, got {getattr(pixel_valid, 'shape', type(pixel_valid).__name__)} {getattr(pixel_valid, 'dtype', '')}")
             u, v, _ = project_to_image(self._means[cand], K, T)
             col = torch.floor(u + 0.5).long().clamp_(0, W - 1)
             row = torch.floor(v + 0.5).long().clamp_(0, H - 1)
@@ -453,7 +454,7 @@ class GaussianMemory:
         lim = (1 << 20) - 1  # clamp to the packable range; nothing is stored beyond it
         lo = [max(-lim, math.floor(math.floor((x - pad) / v) / r)) for x in corners.min(0).values.tolist()]
         hi = [min(lim, math.floor(math.floor((x + pad) / v) / r)) for x in corners.max(0).values.tolist()]
-        n_box = math.prod(max(0, h - l + 1) for l, h in zip(lo, hi))
+        n_box = math.prod(max(0, h - lo_k + 1) for lo_k, h in zip(lo, hi))
         if n_box == 0:
             return torch.zeros(0, dtype=torch.int64, device=self.device)
         if n_box > len(self._cell_slots):
@@ -463,7 +464,7 @@ class GaussianMemory:
             inside = ((c3 >= torch.tensor(lo)) & (c3 <= torch.tensor(hi))).all(1)
             cells = occupied[inside].tolist()
         else:
-            axes = [torch.arange(l, h + 1, dtype=torch.int64) for l, h in zip(lo, hi)]
+            axes = [torch.arange(lo_k, h + 1, dtype=torch.int64) for lo_k, h in zip(lo, hi)]
             grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)
             cells = pack_keys(grid).tolist()
         return self._slots_in_cells(cells)
@@ -548,7 +549,7 @@ class GaussianMemory:
         lim = (1 << 20) - 1
         lo = [max(-lim, math.floor(math.floor(float(x) / v) / r)) for x in lo_m]
         hi = [min(lim, math.floor(math.floor(float(x) / v) / r)) for x in hi_m]
-        n_box = math.prod(max(0, h - l + 1) for l, h in zip(lo, hi))
+        n_box = math.prod(max(0, h - lo_k + 1) for lo_k, h in zip(lo, hi))
         if n_box == 0:
             return torch.zeros(0, dtype=torch.int64, device=self.device)
         if n_box > len(self._cell_slots):
@@ -556,7 +557,7 @@ class GaussianMemory:
             c3 = unpack_keys(occupied)
             cells = occupied[((c3 >= torch.tensor(lo)) & (c3 <= torch.tensor(hi))).all(1)].tolist()
         else:
-            axes = [torch.arange(l, h + 1, dtype=torch.int64) for l, h in zip(lo, hi)]
+            axes = [torch.arange(lo_k, h + 1, dtype=torch.int64) for lo_k, h in zip(lo, hi)]
             cells = pack_keys(torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)).tolist()
         cand = self._slots_in_cells(cells)
         if cand.numel() == 0:
@@ -692,7 +693,7 @@ class GaussianMemory:
         device: torch.device | str = "cpu",
         dtype: torch.dtype | None = None,
         feature_dim: int | None = None,
-    ) -> "GaussianMemory":
+    ) -> GaussianMemory:
         """Rebuild a memory written by :meth:`save`.
 
         Args:
@@ -766,13 +767,13 @@ class GaussianMemory:
 def _header_and_payload(data: bytes) -> tuple[dict, bytes]:
     """``(header dict, tensor bytes)`` of a safetensors byte string (ValueError if malformed)."""
     if len(data) < 8:
-        raise ValueError(f"{len(data)} bytes: shorter than the 8-byte header length")
+        raise MapFileError(f"{len(data)} bytes: shorter than the 8-byte header length")
     n = int.from_bytes(data[:8], "little")
     if n > len(data) - 8:
-        raise ValueError(f"header length {n} exceeds the file ({len(data)} bytes)")
+        raise MapFileError(f"header length {n} exceeds the file ({len(data)} bytes)")
     header = json.loads(data[8 : 8 + n])
     if not isinstance(header, dict):
-        raise ValueError("header is not a JSON object")
+        raise MapFileError("header is not a JSON object")
     return header, data[8 + n :]
 
 
@@ -801,9 +802,9 @@ def _verify_checksum(path: Path, metadata: dict) -> None:
     try:
         got = payload_checksum(path.read_bytes())
     except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: corrupted: cannot compute the payload checksum ({e})") from e
+        raise MapFileError(f"{path}: corrupted: cannot compute the payload checksum ({e})") from e
     if got != want:
-        raise ValueError(f"{path}: corrupted: payload checksum mismatch (sha256 {got[:16]}..., the metadata says {str(want)[:16]}...): bytes were changed or appended after it was saved")
+        raise MapFileError(f"{path}: corrupted: payload checksum mismatch (sha256 {got[:16]}..., the metadata says {str(want)[:16]}...): bytes were changed or appended after it was saved")
 
 
 def remove_orphan_temp_files(path: str | os.PathLike) -> list[Path]:

@@ -28,9 +28,10 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal
 
 import torch
 from safetensors import safe_open
@@ -135,7 +136,14 @@ class SpillStore:
             self._tmp = tempfile.TemporaryDirectory(prefix="tgsformer_spill_")
             self.dir = Path(self._tmp.name)
         self.shards: dict[tuple[int, int, int], list[_Shard]] = {}
-        self.stats = {"spilled_regions": 0, "spilled_primitives": 0, "paged_in_regions": 0, "paged_in_primitives": 0, "forgotten_primitives": 0, "cap_unreachable": 0}
+        self.stats = {
+            "spilled_regions": 0,
+            "spilled_primitives": 0,
+            "paged_in_regions": 0,
+            "paged_in_primitives": 0,
+            "forgotten_primitives": 0,
+            "cap_unreachable": 0,
+        }
         self._seq = 0
         self.attach(memory)
 
@@ -269,7 +277,9 @@ class SpillStore:
             raise SpillError(f"{path}: format: expected {SHARD_FORMAT} v{SHARD_VERSION}, got {meta.get('format')!r} v{meta.get('format_version')!r}")
         cfg = json.loads(meta.get("config", "{}"))
         if cfg != self.memory.config() or meta.get("cells_per_region") != str(self.cfg.cells_per_region):
-            raise SpillError(f"{path}: written for memory config {cfg} / cells_per_region {meta.get('cells_per_region')}, this store has {self.memory.config()} / {self.cfg.cells_per_region}")
+            raise SpillError(
+                f"{path}: written for memory config {cfg} / cells_per_region {meta.get('cells_per_region')}, this store has {self.memory.config()} / {self.cfg.cells_per_region}"
+            )
         region = tuple(int(x) for x in json.loads(meta["region"]))
         try:
             gs = GaussianSet(**{n: tensors[n] for n in _NAMES}, features=tensors.get("features"))
@@ -398,7 +408,10 @@ class SpillStore:
             region, gs, keys = self.read_shard(path)
             if len(gs) != int(e["count"]):
                 raise SpillError(f"{path}: manifest says {e['count']} primitives, the shard holds {len(gs)}")
-            if len(gs) and not torch.equal(torch.div(torch.div(keys, self.memory.cell_voxels, rounding_mode="floor"), self.cfg.cells_per_region, rounding_mode="floor").unique(dim=0), torch.tensor([region])):
+            if len(gs) and not torch.equal(
+                torch.div(torch.div(keys, self.memory.cell_voxels, rounding_mode="floor"), self.cfg.cells_per_region, rounding_mode="floor").unique(dim=0),
+                torch.tensor([region]),
+            ):
                 raise SpillError(f"{path}: primitives outside region {region}")
             self._write_shard(region, gs, keys)
             total += len(gs)

@@ -74,7 +74,7 @@ class DepthPrior(nn.Module):
             H, W = self.image_hw
             self.da_input_hw = tuple(cfg.input_hw) if cfg.input_hw else (H // 14 * 14, W // 14 * 14)
 
-    def train(self, mode: bool = True) -> "DepthPrior":
+    def train(self, mode: bool = True) -> DepthPrior:
         super().train(mode)
         if self.cfg.source == "depth_anything":
             self.da.eval()  # frozen: BN / dropout always in inference mode

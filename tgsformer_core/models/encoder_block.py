@@ -183,10 +183,10 @@ def deformable_sample(
     """
     N, G, L, P = weights.shape
     if len(feats) != L or grid.shape != (N, P, 2):
-        raise ValueError(f"deformable_sample: expected {L} feature levels and grid [{N}, {P}, 2], got {len(feats)} and {list(grid.shape)}")
+        raise InputError(f"deformable_sample: expected {L} feature levels and grid [{N}, {P}, 2], got {len(feats)} and {list(grid.shape)}")
     E = feats[0].shape[1]
     if E % G:
-        raise ValueError(f"weights: expected a number of groups dividing E={E}, got {G}")
+        raise InputError(f"weights: expected a number of groups dividing E={E}, got {G}")
     grid_pn = grid.transpose(0, 1)[None]  # [1, P, N, 2]
     w = weights.permute(2, 1, 3, 0)[:, :, None]  # [L, G, 1, P, N]
     agg = None

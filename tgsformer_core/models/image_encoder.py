@@ -138,7 +138,7 @@ class FPNNeck(nn.Module):
         self.output = nn.ModuleList(nn.Conv2d(out_channels, out_channels, 3, padding=1) for _ in in_channels)
 
     def forward(self, feats: list[Tensor]) -> list[Tensor]:  # feats: fine to coarse, [B, C_l, h_l, w_l]
-        lat = [l(f) for l, f in zip(self.lateral, feats)]
+        lat = [conv(f) for conv, f in zip(self.lateral, feats)]
         for i in range(len(lat) - 2, -1, -1):
             lat[i] = lat[i] + F.interpolate(lat[i + 1], size=lat[i].shape[-2:], mode="nearest")
         return [o(x) for o, x in zip(self.output, lat)]

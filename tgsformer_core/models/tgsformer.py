@@ -14,8 +14,8 @@ splats of a stage into a ``VoxelGrid`` (channel 0 empty).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -303,7 +303,7 @@ class TGSFormer(nn.Module):
         return StepOutput(stages, final, probs, stage_probs, len(lifted[0]), len(retrieved), len(final), len(memory), timer.done())
 
     # -- training helpers --------------------------------------------------------------------
-    def set_stage(self, stage: int) -> "TGSFormer":
+    def set_stage(self, stage: int) -> TGSFormer:
         """Stage 1: everything trainable but the frozen depth prior. Stage 2: only the DTE
         (``requires_grad`` off and eval mode, i.e. frozen BatchNorm / dropout, for the rest)."""
         if stage not in (1, 2):
@@ -317,7 +317,7 @@ class TGSFormer(nn.Module):
             self.depth_prior.requires_grad_(False)
         return self.train(self.training)
 
-    def frozen_for_stage2(self) -> "TGSFormer":
+    def frozen_for_stage2(self) -> TGSFormer:
         """Shorthand for ``set_stage(2)`` (returns self)."""
         return self.set_stage(2)
 
@@ -325,7 +325,7 @@ class TGSFormer(nn.Module):
     def stage(self) -> int:
         return self._stage
 
-    def train(self, mode: bool = True) -> "TGSFormer":
+    def train(self, mode: bool = True) -> TGSFormer:
         super().train(mode)
         if getattr(self, "_stage", 1) == 2:
             for name, child in self.named_children():

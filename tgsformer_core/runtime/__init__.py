@@ -15,7 +15,7 @@ _PUBLIC = {
     "FrameSyncConfig": "tgsformer_core.runtime.frame_sync",
     "MappingPipeline": "tgsformer_core.runtime.pipeline",
 }
-__all__ = sorted(_PUBLIC)
+__all__ = ["FrameSync", "FrameSyncConfig", "MappingPipeline"]  # == sorted(_PUBLIC)
 
 if TYPE_CHECKING:
     from tgsformer_core.runtime.frame_sync import FrameSync, FrameSyncConfig

@@ -11,6 +11,8 @@ import collections
 from collections.abc import Iterator
 from typing import Generic, TypeVar
 
+from tgsformer_core.errors import InputError
+
 T = TypeVar("T")
 
 
@@ -25,7 +27,7 @@ class BoundedQueue(Generic[T]):
     def __init__(self, max_items: int, max_bytes: int) -> None:
         for name, v in (("max_items", max_items), ("max_bytes", max_bytes)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+                raise InputError(f"{name}: expected an int >= 1, got {v!r}")
         self.max_items = max_items
         self.max_bytes = max_bytes
         self._q: collections.deque[tuple[T, int]] = collections.deque()
@@ -50,7 +52,7 @@ class BoundedQueue(Generic[T]):
         or ``[item]`` itself when it is larger than ``max_bytes`` (nothing else is touched)."""
         nbytes = int(nbytes)
         if nbytes < 0:
-            raise ValueError(f"nbytes: expected >= 0, got {nbytes}")
+            raise InputError(f"nbytes: expected >= 0, got {nbytes}")
         if nbytes > self.max_bytes:
             return [item]
         self._q.append((item, nbytes))
@@ -72,7 +74,7 @@ class BoundedQueue(Generic[T]):
                 del self._q[i]
                 self._nbytes -= n
                 return
-        raise ValueError("item not in the queue")
+        raise InputError("item not in the queue")
 
     def clear(self) -> None:
         self._q.clear()

@@ -49,11 +49,13 @@ import collections
 import enum
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.runtime.bounded_queue import BoundedQueue
 from tgsformer_core.runtime.pose_buffer import Interpolate, Lookup, PoseBuffer, nearest_within
 from tgsformer_core.runtime.tf_tree import POSE_FRAME_MISMATCH, TF_EXTRAPOLATION, TF_UNCONNECTED, TfError
@@ -144,15 +146,26 @@ class FrameSyncConfig:
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
-            raise ValueError(f"policy: expected one of {POLICIES}, got {self.policy!r}")
-        for name in ("max_rate_hz", "stale_after_s", "max_future_s", "pose_tolerance_s", "pose_wait_s", "pose_buffer_s", "sync_slop_s", "time_jump_back_s", "keyframe_min_translation_m", "keyframe_min_rotation_deg"):
+            raise InputError(f"policy: expected one of {POLICIES}, got {self.policy!r}")
+        for name in (
+            "max_rate_hz",
+            "stale_after_s",
+            "max_future_s",
+            "pose_tolerance_s",
+            "pose_wait_s",
+            "pose_buffer_s",
+            "sync_slop_s",
+            "time_jump_back_s",
+            "keyframe_min_translation_m",
+            "keyframe_min_rotation_deg",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
+                raise InputError(f"{name}: expected a finite number >= 0, got {v!r}")
         if not (isinstance(self.queue_size, int) and self.queue_size >= 1):
-            raise ValueError(f"queue_size: expected an integer >= 1, got {self.queue_size!r}")
+            raise InputError(f"queue_size: expected an integer >= 1, got {self.queue_size!r}")
         if isinstance(self.max_buffer_bytes, bool) or not (isinstance(self.max_buffer_bytes, int) and self.max_buffer_bytes >= 1):
-            raise ValueError(f"max_buffer_bytes: expected an integer >= 1, got {self.max_buffer_bytes!r}")
+            raise InputError(f"max_buffer_bytes: expected an integer >= 1, got {self.max_buffer_bytes!r}")
 
 
 def _ns(seconds: float) -> int:
@@ -295,7 +308,12 @@ class FrameSync:
             return Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, full)
         d = self._evaluate(old, None, steady_ns, final=False)
         if d.kind is Kind.READY:
-            return Decision(Kind.SKIP, old.stamp_ns, Reason.SUPERSEDED, "the queue is full of newer frames: the worker is slower than the camera, so the newest frames are kept")
+            return Decision(
+                Kind.SKIP,
+                old.stamp_ns,
+                Reason.SUPERSEDED,
+                "the queue is full of newer frames: the worker is slower than the camera, so the newest frames are kept",
+            )
         if d.kind is Kind.RETRY:
             return Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, full)
         return d
@@ -370,7 +388,14 @@ class FrameSync:
         keep: BoundedQueue[_Pending] = BoundedQueue(self._images.max_items, self._images.max_bytes)
         for i, (item, d) in enumerate(verdicts):
             if ready_at is not None and i < ready_at and d.kind in (Kind.READY, Kind.RETRY):
-                out.append(Decision(Kind.SKIP, item.stamp_ns, Reason.SUPERSEDED, "a newer frame was ready: the worker is slower than the camera, so the newest frame is mapped and older ones are skipped"))
+                out.append(
+                    Decision(
+                        Kind.SKIP,
+                        item.stamp_ns,
+                        Reason.SUPERSEDED,
+                        "a newer frame was ready: the worker is slower than the camera, so the newest frame is mapped and older ones are skipped",
+                    )
+                )
             elif d.kind is Kind.RETRY:
                 if d.reason is not None:
                     out.append(d)
@@ -397,9 +422,16 @@ class FrameSync:
         timed_out = final or steady_ns - item.first_try_steady_ns >= _ns(cfg.pose_wait_s)
         if now_ns is not None and now_ns > 0:
             if stamp - now_ns > _ns(cfg.max_future_s):
-                return Decision(Kind.DROP, stamp, Reason.FUTURE, f"image stamped {(stamp - now_ns) / 1e9:.3g} s after the node's clock (max_future_s={cfg.max_future_s})")
+                return Decision(
+                    Kind.DROP, stamp, Reason.FUTURE, f"image stamped {(stamp - now_ns) / 1e9:.3g} s after the node's clock (max_future_s={cfg.max_future_s})"
+                )
             if now_ns - stamp > _ns(cfg.stale_after_s):
-                return Decision(Kind.DROP, stamp, Reason.STALE, f"image is {(now_ns - stamp) / 1e9:.3g} s older than the node's clock (stale_after_s={cfg.stale_after_s}; replaying a bag? use_sim_time with /clock)")
+                return Decision(
+                    Kind.DROP,
+                    stamp,
+                    Reason.STALE,
+                    f"image is {(now_ns - stamp) / 1e9:.3g} s older than the node's clock (stale_after_s={cfg.stale_after_s}; replaying a bag? use_sim_time with /clock)",
+                )
         last = self._last
         if cfg.max_rate_hz > 0 and last is not None and 0 <= stamp - last.stamp_ns < int(1e9 / cfg.max_rate_hz):
             return Decision(Kind.SKIP, stamp, Reason.RATE, f"max_rate_hz={cfg.max_rate_hz}")
@@ -415,7 +447,12 @@ class FrameSync:
             if depth is None:
                 missing = (Reason.NO_DEPTH, f"no depth image within sync_slop_s={cfg.sync_slop_s} of the colour image (the model's depth prior is 'sensor')")
             elif depth.hw[0] * item.hw[1] != depth.hw[1] * item.hw[0]:
-                return Decision(Kind.DROP, stamp, Reason.DEPTH_ASPECT, f"depth {depth.hw[1]}x{depth.hw[0]} is not registered to the {item.hw[1]}x{item.hw[0]} colour image (different aspect)")
+                return Decision(
+                    Kind.DROP,
+                    stamp,
+                    Reason.DEPTH_ASPECT,
+                    f"depth {depth.hw[1]}x{depth.hw[0]} is not registered to the {item.hw[1]}x{item.hw[0]} colour image (different aspect)",
+                )
         T = None
         if missing is None and not self._tf_only:
             res = self.poses.lookup(stamp)
@@ -426,9 +463,15 @@ class FrameSync:
             elif res.status is Lookup.RETRY:
                 T = nearest_within(self.poses, stamp)
                 if T is None:
-                    missing = (Reason.NO_POSE, f"no pose within pose_tolerance_s={cfg.pose_tolerance_s} of image stamps after waiting pose_wait_s={cfg.pose_wait_s}: check the pose topic and stamps")
+                    missing = (
+                        Reason.NO_POSE,
+                        f"no pose within pose_tolerance_s={cfg.pose_tolerance_s} of image stamps after waiting pose_wait_s={cfg.pose_wait_s}: check the pose topic and stamps",
+                    )
             else:
-                missing = (Reason.NO_POSE, f"no pose for image stamp ({res.status.value}): poses must bracket image stamps within pose_tolerance_s={cfg.pose_tolerance_s}")
+                missing = (
+                    Reason.NO_POSE,
+                    f"no pose for image stamp ({res.status.value}): poses must bracket image stamps within pose_tolerance_s={cfg.pose_tolerance_s}",
+                )
         if missing is None and self._camera_pose is not None:
             try:
                 T = self._camera_pose(stamp, T, item.payload)
@@ -447,6 +490,12 @@ class FrameSync:
             far = cfg.keyframe_min_translation_m > 0 and moved >= cfg.keyframe_min_translation_m
             rotated = cfg.keyframe_min_rotation_deg > 0 and turned >= cfg.keyframe_min_rotation_deg
             if not (far or rotated):
-                return Decision(Kind.SKIP, stamp, Reason.KEYFRAME, f"camera moved {moved:.3f} m and turned {turned:.2f} deg since the last mapped frame (keyframe_min_translation_m={cfg.keyframe_min_translation_m}, keyframe_min_rotation_deg={cfg.keyframe_min_rotation_deg})")
+                return Decision(
+                    Kind.SKIP,
+                    stamp,
+                    Reason.KEYFRAME,
+                    f"camera moved {moved:.3f} m and turned {turned:.2f} deg since the last mapped frame "
+                    f"(keyframe_min_translation_m={cfg.keyframe_min_translation_m}, keyframe_min_rotation_deg={cfg.keyframe_min_rotation_deg})",
+                )
         frame = SyncedFrame(stamp, item.payload, item.hw, info.K, T, depth.payload if depth is not None else None, item.received_steady_ns, reset_map=jump)
         return Decision(Kind.READY, stamp, Reason.TIME_JUMP if jump else None, "time went backwards (a looped bag?): the map is reset" if jump else "", frame)

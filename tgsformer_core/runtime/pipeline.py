@@ -157,7 +157,7 @@ class MappingPipeline:
             old.close()
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: str | Path | None = None, device: str = "cpu", preset: str = "tiny", **kw) -> "MappingPipeline":
+    def from_checkpoint(cls, checkpoint: str | Path | None = None, device: str = "cpu", preset: str = "tiny", **kw) -> MappingPipeline:
         """Load ``checkpoint`` (default: the model shipped in the package)."""
         from tgsformer_core.models.checkpoint import load_checkpoint, shipped_checkpoint
 
@@ -327,7 +327,7 @@ class MappingPipeline:
             c, lab, conf, _ = self.global_map()
             return MapVoxels(c, lab, conf, LOCAL_VOXEL_M)
         if mode != "primitives":
-            raise ValueError(f"mode: expected one of {MAP_MODES}, got {mode!r}")
+            raise InputError(f"mode: expected one of {MAP_MODES}, got {mode!r}")
         gs = self.all_gaussians()
         if len(gs) == 0:
             return self.empty_map(self.memory.voxel_size_m)
@@ -380,7 +380,6 @@ class MappingPipeline:
 
     def load_map(self, path: str | Path) -> None:
         from tgsformer_core.mapping.memory import GaussianMemory
-
         from tgsformer_core.mapping.spill import SpillStore
 
         loaded = GaussianMemory.load(path, device=self.device)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tgsformer_core.errors import InputError
+
 
 class PoseVerdict(enum.Enum):
     ACCEPT = "accept"
@@ -50,7 +52,7 @@ class PoseDecision:
 def _check_positive(name: str, v: float) -> float:
     v = float(v)
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name}: expected a finite number > 0, got {v!r}")
+        raise InputError(f"{name}: expected a finite number > 0, got {v!r}")
     return v
 
 
@@ -73,7 +75,7 @@ class PoseGate:
         self.max_speed_m_s = _check_positive("max_speed_m_s", max_speed_m_s)
         self.max_jump_m = _check_positive("max_jump_m", max_jump_m)
         if isinstance(relocalize_frames, bool) or not isinstance(relocalize_frames, int) or relocalize_frames < 2:
-            raise ValueError(f"relocalize_frames: expected an int >= 2, got {relocalize_frames!r}")
+            raise InputError(f"relocalize_frames: expected an int >= 2, got {relocalize_frames!r}")
         self.relocalize_frames = relocalize_frames
         self.max_abs_position_m = _check_positive("max_abs_position_m", max_abs_position_m)
         self.reset()
@@ -100,7 +102,7 @@ class PoseGate:
         """
         T = np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4):
-            raise ValueError(f"T_world_cam: expected [4, 4], got {list(T.shape)}")
+            raise InputError(f"T_world_cam: expected [4, 4], got {list(T.shape)}")
         p = T[:3, 3].copy()
         if not np.all(np.isfinite(T)) or float(np.abs(p).max()) > self.max_abs_position_m:
             return PoseDecision(PoseVerdict.OUT_OF_RANGE, float("inf"), 0.0)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tgsformer_core.classes import CLASS_NAMES
+from tgsformer_core.errors import InputError
 
 __all__ = ["FREE", "OCCUPIED", "UNKNOWN", "FreeSpace2D", "ProjectedGrid", "cells_of", "changed_window", "class_ids", "free_cells_from_depth", "project_map"]
 
@@ -41,7 +42,7 @@ def class_ids(names: str | list[str]) -> tuple[int, ...]:
     items = [n.strip() for n in (names.split(",") if isinstance(names, str) else names) if n.strip()]
     bad = [n for n in items if n not in CLASS_NAMES]
     if bad:
-        raise ValueError(f"unknown class name(s) {bad}; expected names from {list(CLASS_NAMES)}")
+        raise InputError(f"unknown class name(s) {bad}; expected names from {list(CLASS_NAMES)}")
     return tuple(CLASS_NAMES.index(n) for n in items)
 
 
@@ -88,11 +89,11 @@ def free_cells_from_depth(
     """
     depth = np.asarray(depth_m, dtype=np.float32)
     if depth.ndim != 2:
-        raise ValueError(f"depth_m: expected [H, W], got shape {list(depth.shape)}")
+        raise InputError(f"depth_m: expected [H, W], got shape {list(depth.shape)}")
     K = np.asarray(K, dtype=np.float64)
     T = np.asarray(T_world_cam, dtype=np.float64)
     if K.shape != (3, 3) or T.shape != (4, 4):
-        raise ValueError(f"K: expected [3, 3], T_world_cam: expected [4, 4]; got {list(K.shape)}, {list(T.shape)}")
+        raise InputError(f"K: expected [3, 3], T_world_cam: expected [4, 4]; got {list(K.shape)}, {list(T.shape)}")
     margin = resolution_m if free_margin_m is None else float(free_margin_m)
     if stride_px is None:
         stride_px = max(1, int(np.ceil(np.sqrt(depth.size / max_rays))))
@@ -125,7 +126,7 @@ class FreeSpace2D:
 
     def __init__(self, resolution_m: float, min_z_m: float, max_z_m: float, stride_px: int | None = None, max_range_m: float = 6.0) -> None:
         if resolution_m <= 0 or max_z_m <= min_z_m:
-            raise ValueError(f"resolution_m must be > 0 and max_z_m > min_z_m, got {resolution_m}, [{min_z_m}, {max_z_m}]")
+            raise InputError(f"resolution_m must be > 0 and max_z_m > min_z_m, got {resolution_m}, [{min_z_m}, {max_z_m}]")
         self.resolution_m, self.min_z_m, self.max_z_m = float(resolution_m), float(min_z_m), float(max_z_m)
         self.stride_px, self.max_range_m = stride_px, float(max_range_m)
         self._keys = np.zeros(0, np.int64)
@@ -188,7 +189,7 @@ def project_map(
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     labels = np.asarray(labels).reshape(-1)
     if len(labels) != len(centers):
-        raise ValueError(f"labels: expected [{len(centers)}] (one per centre), got {list(labels.shape)}")
+        raise InputError(f"labels: expected [{len(centers)}] (one per centre), got {list(labels.shape)}")
     free_cells = np.asarray(free_cells, dtype=np.int64).reshape(-1, 2)
     keep = (centers[:, 2] >= min_z_m) & (centers[:, 2] <= max_z_m) & ~np.isin(labels, np.asarray(exclude_classes, dtype=labels.dtype if labels.size else np.int64))
     occ = _unique_rows(cells_of(centers[keep, :2], resolution_m))

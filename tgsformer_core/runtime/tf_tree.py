@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.runtime.pose_buffer import Interpolate
 
 __all__ = ["POSE_FRAME_MISMATCH", "TF_EXTRAPOLATION", "TF_UNCONNECTED", "TfError", "TransformTree", "camera_pose_from_tf", "camera_pose_from_topic"]
@@ -63,13 +64,13 @@ def _inverse(T: np.ndarray) -> np.ndarray:
 def _check_T(T, what: str) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
-        raise ValueError(f"{what}: expected a [4, 4] transform, got shape {list(T.shape)}")
+        raise InputError(f"{what}: expected a [4, 4] transform, got shape {list(T.shape)}")
     if not np.isfinite(T).all():
-        raise ValueError(f"{what}: transform has NaN or Inf")
+        raise InputError(f"{what}: transform has NaN or Inf")
     R = T[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > 1e-3 or np.linalg.det(R) <= 0 or not np.allclose(T[3], (0, 0, 0, 1), atol=1e-9):
-        raise ValueError(f"{what}: not a rigid transform (max |R^T R - I| = {err:.3g}, det {np.linalg.det(R):.3g}, bottom row {T[3].tolist()})")
+        raise InputError(f"{what}: not a rigid transform (max |R^T R - I| = {err:.3g}, det {np.linalg.det(R):.3g}, bottom row {T[3].tolist()})")
     return T.copy()
 
 
@@ -92,9 +93,16 @@ class _Edge:
         if i < len(self.stamps) and self.stamps[i] == stamp_ns:
             return self.transforms[i]
         if i == len(self.stamps):
-            raise TfError(TF_EXTRAPOLATION, f"lookup at {stamp_ns} ns is newer than the newest transform {self.parent} -> {child} ({self.stamps[-1]} ns, {(stamp_ns - self.stamps[-1]) / 1e6:.1f} ms ahead)", newer=True)
+            raise TfError(
+                TF_EXTRAPOLATION,
+                f"lookup at {stamp_ns} ns is newer than the newest transform {self.parent} -> {child} ({self.stamps[-1]} ns, {(stamp_ns - self.stamps[-1]) / 1e6:.1f} ms ahead)",
+                newer=True,
+            )
         if i == 0:
-            raise TfError(TF_EXTRAPOLATION, f"lookup at {stamp_ns} ns is older than the oldest kept transform {self.parent} -> {child} ({self.stamps[0]} ns, {(self.stamps[0] - stamp_ns) / 1e6:.1f} ms before)")
+            raise TfError(
+                TF_EXTRAPOLATION,
+                f"lookup at {stamp_ns} ns is older than the oldest kept transform {self.parent} -> {child} ({self.stamps[0]} ns, {(self.stamps[0] - stamp_ns) / 1e6:.1f} ms before)",
+            )
         t0, t1 = self.stamps[i - 1], self.stamps[i]
         return interpolate(self.transforms[i - 1], t0, self.transforms[i], t1, stamp_ns)
 
@@ -114,7 +122,7 @@ class TransformTree:
     def __init__(self, cache_time_ns: int = 10_000_000_000, max_samples: int = 10_000, *, interpolate: Interpolate) -> None:
         self.interpolate = interpolate
         if cache_time_ns <= 0 or max_samples < 2:
-            raise ValueError(f"cache_time_ns must be > 0 and max_samples >= 2, got {cache_time_ns}, {max_samples}")
+            raise InputError(f"cache_time_ns must be > 0 and max_samples >= 2, got {cache_time_ns}, {max_samples}")
         self.cache_time_ns = int(cache_time_ns)
         self.max_samples = int(max_samples)
         self._edges: dict[str, _Edge] = {}
@@ -134,9 +142,9 @@ class TransformTree:
         """
         parent, child = parent.lstrip("/"), child.lstrip("/")
         if not parent or not child:
-            raise ValueError(f"transform with an empty frame name: parent {parent!r}, child {child!r}")
+            raise InputError(f"transform with an empty frame name: parent {parent!r}, child {child!r}")
         if parent == child:
-            raise ValueError(f"transform from frame {parent!r} to itself")
+            raise InputError(f"transform from frame {parent!r} to itself")
         T = _check_T(T_parent_child, f"transform {parent} -> {child}")
         with self._lock:
             edge = self._edges.get(child)
@@ -195,7 +203,11 @@ class TransformTree:
             if common is None:
                 known = set(self._edges) | {e.parent for e in self._edges.values()}
                 missing = [f for f in (target, source) if f not in known]
-                why = f"frame(s) {missing} never received" if missing else f"'{source}' (root '{up_s[-1]}') and '{target}' (root '{up_t[-1]}') are in different trees"
+                why = (
+                    f"frame(s) {missing} never received"
+                    if missing
+                    else f"'{source}' (root '{up_s[-1]}') and '{target}' (root '{up_t[-1]}') are in different trees"
+                )
                 raise TfError(TF_UNCONNECTED, f"cannot transform '{source}' -> '{target}': {why}")
             path_s = up_s[: up_s.index(common)]  # frames whose edge goes up towards common
             path_t = up_t[: up_t.index(common)]
@@ -275,6 +287,9 @@ def camera_pose_from_topic(
             if e.reason != TF_UNCONNECTED:
                 raise
             if T_body_cam is None:
-                raise TfError(POSE_FRAME_MISMATCH, f"pose is of '{body}' but the camera is '{camera_frame}': publish {body} -> {camera_frame} on /tf_static or set the camera_extrinsic parameter ({e})") from e
+                raise TfError(
+                    POSE_FRAME_MISMATCH,
+                    f"pose is of '{body}' but the camera is '{camera_frame}': publish {body} -> {camera_frame} on /tf_static or set the camera_extrinsic parameter ({e})",
+                ) from e
             T = T @ np.asarray(T_body_cam, dtype=np.float64)
     return T

@@ -19,6 +19,8 @@ from __future__ import annotations
 import os
 import sys
 
+from tgsformer_core.errors import InputError
+
 DEFAULT_THREADS = 1
 """Threads used when neither a ``threads`` setting nor ``OMP_NUM_THREADS`` asks otherwise: the
 fastest setting with one busy process beside the mapper on a 2-core machine (README, Benchmarks)."""
@@ -35,7 +37,7 @@ def prepare_openmp(wait_policy: str = DEFAULT_WAIT_POLICY) -> bool:
     already imported (then the runtime keeps whatever it started with).
     """
     if wait_policy.upper() not in ("PASSIVE", "ACTIVE"):
-        raise ValueError(f"wait_policy: expected 'PASSIVE' or 'ACTIVE', got {wait_policy!r}")
+        raise InputError(f"wait_policy: expected 'PASSIVE' or 'ACTIVE', got {wait_policy!r}")
     if "torch" in sys.modules:
         return False
     os.environ.setdefault("OMP_WAIT_POLICY", wait_policy.upper())
@@ -46,7 +48,7 @@ def resolve_threads(threads: int | None) -> int:
     """Threads to use: ``threads`` if > 0, else ``OMP_NUM_THREADS`` when set to a positive
     integer, else :data:`DEFAULT_THREADS`."""
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
-        raise ValueError(f"threads: expected an int >= 0 (0 = OMP_NUM_THREADS or {DEFAULT_THREADS}), got {threads!r}")
+        raise InputError(f"threads: expected an int >= 0 (0 = OMP_NUM_THREADS or {DEFAULT_THREADS}), got {threads!r}")
     if threads:
         return threads
     env = os.environ.get("OMP_NUM_THREADS", "").strip()

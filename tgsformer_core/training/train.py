@@ -39,9 +39,10 @@ import math
 import random
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 import yaml
@@ -347,9 +348,9 @@ def resolve_class_weights(spec: str, data_root: str) -> tuple[float, ...] | None
     try:
         ws = tuple(float(v) for v in str(spec).split(","))
     except ValueError:
-        raise ValueError(f"class_weights: expected 'none', 'inverse_log' or {N_CLASSES} comma-separated numbers, got {spec!r}") from None
+        raise InputError(f"class_weights: expected 'none', 'inverse_log' or {N_CLASSES} comma-separated numbers, got {spec!r}") from None
     if len(ws) != N_CLASSES:
-        raise ValueError(f"class_weights: expected {N_CLASSES} numbers, got {len(ws)} in {spec!r}")
+        raise InputError(f"class_weights: expected {N_CLASSES} numbers, got {len(ws)} in {spec!r}")
     return ws
 
 
@@ -443,11 +444,11 @@ def run_length(cfg: TrainConfig, n_items: int, info: DistInfo) -> int:
     epoch (stage 1: frames / global batch; stage 2: frames per process)."""
     if cfg.steps is not None:
         if cfg.steps < 1:
-            raise ValueError(f"steps: expected >= 1, got {cfg.steps}")
+            raise InputError(f"steps: expected >= 1, got {cfg.steps}")
         return int(cfg.steps)
     epochs = PAPER_EPOCHS[cfg.stage] if cfg.epochs is None else float(cfg.epochs)
     if not epochs > 0:
-        raise ValueError(f"epochs: expected > 0, got {epochs}")
+        raise InputError(f"epochs: expected > 0, got {epochs}")
     per_epoch = n_items // (cfg.batch_size * info.world_size) if cfg.stage == 1 else n_items // info.world_size
     return max(1, int(round(epochs * per_epoch)))
 
@@ -458,9 +459,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     from tgsformer_core.models.checkpoint import save_checkpoint
 
     if cfg.stage not in (1, 2):
-        raise ValueError(f"stage: expected 1 or 2, got {cfg.stage!r}")
+        raise InputError(f"stage: expected 1 or 2, got {cfg.stage!r}")
     if cfg.stage2_mode not in ("scenes", "windows"):
-        raise ValueError(f"stage2_mode: expected 'scenes' or 'windows', got {cfg.stage2_mode!r}")
+        raise InputError(f"stage2_mode: expected 'scenes' or 'windows', got {cfg.stage2_mode!r}")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     info = init_distributed(cfg.device)
@@ -589,7 +590,17 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                 extra_cols = {"memory": mem_sizes[-1]} if cfg.stage == 2 and mem_sizes else {}
                 if scene_item is not None:
                     extra_cols["scene_pos"], extra_cols["scene_frame"] = sp, fp
-                csv_log.write({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], "grad_norm": float(gnorm), "time_s": round(time.perf_counter() - t0, 2), **extra_cols, **{k.replace("/", "_"): round(v, 6) for k, v in last.items()}})
+                csv_log.write(
+                    {
+                        "step": step,
+                        "epoch": epoch,
+                        "lr": optimizer.param_groups[0]["lr"],
+                        "grad_norm": float(gnorm),
+                        "time_s": round(time.perf_counter() - t0, 2),
+                        **extra_cols,
+                        **{k.replace("/", "_"): round(v, 6) for k, v in last.items()},
+                    }
+                )
         if step % cfg.checkpoint_every == 0 or step == end:
             if info.is_main:
                 extra = {"epoch": epoch}
@@ -641,12 +652,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=d.preset, help="model preset: tiny or paper")
     p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage 1 checkpoint)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="model config override, e.g. temporal.mode=single (YAML value)")
-    p.add_argument("--steps", type=int, default=None, help="length of the run (and of its lr schedule) in optimiser steps; overrides --epochs (a budget deviation from the paper)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="length of the run (and of its lr schedule) in optimiser steps; overrides --epochs (a budget deviation from the paper)",
+    )
     p.add_argument("--epochs", type=float, default=None, help="length in passes over the train split (default: the paper's, 10 for stage 1, 5 for stage 2)")
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and exit after this step; rerun to resume")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--stage2-mode", choices=("scenes", "windows"), default=d.stage2_mode, help="stage 2: EmbodiedOcc-ScanNet scenes with one memory per scene (paper) or Temporal-Occ-ScanNet windows (a fresh memory each)")
-    p.add_argument("--embodied-data", dest="embodied_root", default=None, help="stage 2 scenes: EmbodiedOcc-ScanNet root (default: --data, which then holds occscannet/ and scene_occ/)")
+    p.add_argument(
+        "--stage2-mode",
+        choices=("scenes", "windows"),
+        default=d.stage2_mode,
+        help="stage 2: EmbodiedOcc-ScanNet scenes with one memory per scene (paper) or Temporal-Occ-ScanNet windows (a fresh memory each)",
+    )
+    p.add_argument(
+        "--embodied-data",
+        dest="embodied_root",
+        default=None,
+        help="stage 2 scenes: EmbodiedOcc-ScanNet root (default: --data, which then holds occscannet/ and scene_occ/)",
+    )
     p.add_argument("--max-scene-frames", type=int, default=None, help="stage 2 scenes: at most this many frames per scene (default: all)")
     p.add_argument("--window", type=int, default=d.window, help="stage 2 windows: frames per window")
     p.add_argument("--lr", type=float, default=d.lr)
@@ -661,9 +687,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads per process (0 = default)")
     p.add_argument("--backbone-lr-mult", type=float, default=d.backbone_lr_mult, help="0.1 for a pretrained backbone; 1.0 when it trains from scratch")
     p.add_argument("--stage2-lr-mult", type=float, default=d.stage2_lr_mult, help="stage 2: lr multiplier of the DTE (paper: 0.1)")
-    p.add_argument("--class-weights", default=d.class_weights, help="focal class weights: none (paper), inverse_log (1/ln(voxel count) over the train split, prior art) or 12 comma-separated numbers")
+    p.add_argument(
+        "--class-weights",
+        default=d.class_weights,
+        help="focal class weights: none (paper), inverse_log (1/ln(voxel count) over the train split, prior art) or 12 comma-separated numbers",
+    )
     p.add_argument("--print-class-weights", action="store_true", help="print the train split's class voxel counts and inverse-log weights as JSON and exit")
-    p.add_argument("--focal-alpha", type=float, default=None, help="focal alpha (default 1.0: lambda1=100 as the paper writes it; 0.25 is the prior art's code)")
+    p.add_argument(
+        "--focal-alpha", type=float, default=None, help="focal alpha (default 1.0: lambda1=100 as the paper writes it; 0.25 is the prior art's code)"
+    )
     p.add_argument("--config", default=None, help="YAML file with TrainConfig fields (CLI flags win)")
     return p
 
@@ -701,7 +733,18 @@ def main(argv: list[str] | None = None) -> int:
 
         counts = class_voxel_counts(kw["data_root"], "train")
         weights = class_weights_from_counts(counts)
-        print(json.dumps({"data": kw["data_root"], "split": "train", "classes": list(CLASS_NAMES), "voxel_counts": counts, "inverse_log_weights": [round(w, 6) for w in weights]}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "data": kw["data_root"],
+                    "split": "train",
+                    "classes": list(CLASS_NAMES),
+                    "voxel_counts": counts,
+                    "inverse_log_weights": [round(w, 6) for w in weights],
+                },
+                indent=2,
+            )
+        )
         return 0
     summary = train(TrainConfig(**kw))
     print(json.dumps(summary, indent=2))

@@ -25,6 +25,7 @@ Dimension letters: N Gaussians, M voxels, C classes (12, index 0 = empty), H, W 
 from __future__ import annotations
 
 import logging
+import subprocess
 from io import BytesIO
 from pathlib import Path
 from typing import Any
@@ -493,5 +494,5 @@ class RerunVisualizer:
         if server is not None:
             try:
                 server.stop()
-            except Exception:
-                pass
+            except (OSError, subprocess.SubprocessError) as err:  # interpreter shutdown: say it, never raise from __del__
+                _log.debug("rerun server not stopped cleanly: %s", err)
