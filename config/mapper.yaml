@@ -16,6 +16,10 @@ mapper:
     pose_type: PoseStamped
     # QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable  (read-only: restart to change)
     sensor_qos: sensor_data
+    # colour input: raw (sensor_msgs/Image on image) or compressed (sensor_msgs/CompressedImage JPEG / PNG on image/compressed, as image_transport publishes it)  (read-only: restart to change)
+    image_transport: raw
+    # depth input: raw (sensor_msgs/Image on depth) or compressedDepth (image_transport's PNG format with its header, on depth/compressedDepth)  (read-only: restart to change)
+    depth_transport: raw
     # bounded input queue of images waiting for the worker (oldest dropped)  (range [1, 1000]; read-only: restart to change)
     queue_size: 4
     # which waiting frame the worker maps: newest (the newest ready one; older ones are skipped_superseded, latency never grows with the queue) or all (every frame in arrival order, as tgsformer run)

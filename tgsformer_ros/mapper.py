@@ -57,13 +57,14 @@ except ImportError:  # pragma: no cover
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from msg_conversions.camera_info import camera_matrix_from_msg, scale_intrinsics
+from msg_conversions.compressed import raw_depth_from_compressed_depth_msg, rgb_from_compressed_msg
 from msg_conversions.errors import ConversionError
-from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, rgb_from_msg
+from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, msg_from_depth_m, msg_from_depth_mm, msg_from_rgb, rgb_from_msg
 from msg_conversions.markers import marker_array_from_gaussians
 from msg_conversions.occupancy_grid import msg_from_grid
 from msg_conversions.pointcloud import msg_from_occupancy
@@ -321,16 +322,23 @@ class MapperNode(Node):
     def _create_subscriptions(self) -> None:
         qos = qos_profile_sensor_data if self.cfg.sensor_qos == "sensor_data" else RELIABLE_10
         self._logged_once: set[str] = set()
-        self._sub("image", Image, self._on_image, qos)
-        self._sub("depth", Image, self._on_depth, qos)
+        if self.cfg.image_transport == "compressed":
+            self._sub("image/compressed", CompressedImage, self._on_compressed_image, qos, count_as="image")
+        else:
+            self._sub("image", Image, self._on_image, qos)
+        if self.cfg.depth_transport == "compressedDepth":
+            self._sub("depth/compressedDepth", CompressedImage, self._on_compressed_depth, qos, count_as="depth")
+        else:
+            self._sub("depth", Image, self._on_depth, qos)
         self._sub("camera_info", CameraInfo, self._on_camera_info, qos)
         if self.cfg.pose_source == "topic":
             self._sub("pose", POSE_MSG_TYPES[self.cfg.pose_type], self._on_pose, qos)
 
-    def _sub(self, name: str, msg_type, callback, qos) -> None:
-        """A sensor subscription in the reentrant group, counting samples DDS reports lost (``lost_<name>``)."""
+    def _sub(self, name: str, msg_type, callback, qos, count_as: str | None = None) -> None:
+        """A sensor subscription in the reentrant group, counting samples DDS reports lost
+        (``lost_<count_as or name>``)."""
         events = SubscriptionEventCallbacks(
-            message_lost=lambda info, n=name: self._warn(
+            message_lost=lambda info, n=(count_as or name): self._warn(
                 f"lost_{n}",
                 f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in the README)",
             )
@@ -358,6 +366,37 @@ class MapperNode(Node):
         for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns(), nbytes=len(msg.data)):
             self._warn(d.reason.value, d.detail)
         self._worker.wake()
+
+    def _on_compressed_image(self, msg: CompressedImage) -> None:
+        """``image_transport:=compressed``: JPEG / PNG decoded on arrival (FrameSync checks the
+        image size, which a CompressedImage does not carry), then the raw image path."""
+        if len(msg.data) > self.cfg.max_image_bytes:
+            self.health.received("image", msg.header.frame_id)
+            self._warn("dropped_oversize_image", f"compressed image dropped: {len(msg.data)} bytes, over max_image_bytes={self.cfg.max_image_bytes}")
+            return
+        try:
+            rgb = rgb_from_compressed_msg(msg, max_pixels=self.cfg.max_image_bytes // 3)
+        except ConversionError as e:
+            self.health.received("image", msg.header.frame_id)
+            self._warn("bad_image_data", f"compressed image dropped: {e}")
+            return
+        self._on_image(msg_from_rgb(rgb, msg.header.stamp, msg.header.frame_id))
+
+    def _on_compressed_depth(self, msg: CompressedImage) -> None:
+        """``depth_transport:=compressedDepth``: image_transport's PNG depth (16UC1 millimetres
+        or 32FC1 quantised inverse depth, with its 12-byte header) decoded on arrival."""
+        if len(msg.data) > self.cfg.max_image_bytes:
+            self.health.received("depth")
+            self._warn("dropped_oversize_depth", f"compressed depth dropped: {len(msg.data)} bytes, over max_image_bytes={self.cfg.max_image_bytes}")
+            return
+        try:
+            depth, encoding = raw_depth_from_compressed_depth_msg(msg, max_pixels=self.cfg.max_image_bytes // 4)
+        except ConversionError as e:
+            self.health.received("depth")
+            self._warn("bad_depth_data", f"compressed depth dropped: {e}")
+            return
+        build = msg_from_depth_mm if encoding == "16UC1" else msg_from_depth_m
+        self._on_depth(build(depth, msg.header.stamp, msg.header.frame_id))
 
     def _on_depth(self, msg: Image) -> None:
         self.health.received("depth")

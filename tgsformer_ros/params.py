@@ -83,6 +83,8 @@ class MapperConfig:
     map_frame: str = _p("map", "frame of every output and of the input poses", None, True)
     pose_type: str = _p("PoseStamped", "message type on the pose topic", _choice(POSE_TYPES), True)
     sensor_qos: str = _p("sensor_data", "QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable", _choice(QOS_CHOICES), True)
+    image_transport: str = _p("raw", "colour input: raw (sensor_msgs/Image on image) or compressed (sensor_msgs/CompressedImage JPEG / PNG on image/compressed, as image_transport publishes it)", _choice(("raw", "compressed")), True)
+    depth_transport: str = _p("raw", "depth input: raw (sensor_msgs/Image on depth) or compressedDepth (image_transport's PNG format with its header, on depth/compressedDepth)", _choice(("raw", "compressedDepth")), True)
     queue_size: int = _p(4, "bounded input queue of images waiting for the worker (oldest dropped)", None, True, (1, 1000))
     frame_policy: str = _p("newest", "which waiting frame the worker maps: newest (the newest ready one; older ones are skipped_superseded, latency never grows with the queue) or all (every frame in arrival order, as tgsformer run)", _choice(POLICIES))
     max_rate_hz: float = _p(0.0, "map at most this many frames per second (0 = as fast as the worker goes); frames in between are skipped_rate", None, False, (0.0, 1000.0))
