@@ -94,8 +94,11 @@ def test_synthetic_room_against_ground_truth(room_case):
     # free evidence never lands on an obstacle column except where a ray grazes past it inside one
     # cell (0.08 m discretisation of rays sampled every 0.04 m): measured 1.0 here; allow 2 %
     assert precision >= 0.98, precision
-    # 25 frames of a handheld walk see most of the room's free floor (measured 0.83 here)
-    assert recall >= 0.6, recall
+    # coverage, not correctness (precision above is that): 25 frames of a handheld walk see a good
+    # part of the room's free floor. Measured 0.83 in the first synthetic world's box room; 0.51 in
+    # the richer world's room for this seed (its floor plans and up / level / down camera pitches),
+    # and still 0.51 with 50 frames, so the walk, not the ray casting, bounds it
+    assert recall >= 0.45, recall
     # nothing outside the room is free; the grid outside is unknown
     outside = np.ones((g.height, g.width), bool)
     xc = g.origin_xy[0] + RES * (np.arange(g.width) + 0.5)
