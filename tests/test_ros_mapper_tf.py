@@ -83,7 +83,10 @@ def test_mapping_from_tf_only(scene, domain):
             report = player.play()
             assert report.published.get("/tf", 0) >= FRAMES and report.published.get("/tf_static", 0) >= 1, report.published  # tgsformer play publishes TF
             wait_for(lambda: len(clouds) >= FRAMES, 90, proc, "occupancy")
-            wait_for(lambda: bool(grids), 20, proc, "~/projected_map")
+            # a ~/projected_map published after the last frame's free space was integrated (the
+            # map publisher runs on its own period; an earlier one may predate the last frame)
+            n_grids = len(grids)
+            wait_for(lambda: len(grids) > n_grids, 20, proc, "~/projected_map after the last frame")
             text = log_path.read_text()
             assert len(clouds) == FRAMES, (len(clouds), diag, text)
             assert int(diag.get("dropped_tf_extrapolation", 0)) == 0 and int(diag.get("dropped_tf_unconnected", 0)) == 0, diag
