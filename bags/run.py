@@ -218,6 +218,18 @@ def iter_bag_frames(
     def skip(kind: str) -> None:
         skipped[kind] = skipped.get(kind, 0) + 1
 
+    def payload_and_hw(msg: Any, decode: Callable[[Any], np.ndarray] | None, bad: str) -> tuple[Any, tuple[int, int]] | None:
+        """``(payload, (H, W))`` for FrameSync: a raw Image as it is, a compressed one decoded now
+        (its size is only known after decoding); None (counted as ``bad``) when it does not decode."""
+        if decode is None:
+            return msg, (getattr(msg, "height", 0), getattr(msg, "width", 0))
+        try:
+            arr = decode(msg)
+        except ConversionError:
+            skip(bad)
+            return None
+        return arr, arr.shape[:2]
+
     def ready(now_ns: int, final: bool) -> Iterator[BagFrame]:
         while True:  # until the head waits (or, when final, the queue is empty)
             decisions = sync.poll(now_ns, now_ns, final=final)
@@ -263,26 +275,16 @@ def iter_bag_frames(
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == image_topic:
-                payload, hw = msg, (getattr(msg, "height", 0), getattr(msg, "width", 0))
-                if compressed_rgb:
-                    try:
-                        payload = rgb_from_compressed_msg(msg)
-                    except ConversionError:
-                        skip("bad_image_data")
-                        continue
-                    hw = payload.shape[:2]
-                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), payload, hw, t_ns):
+                got = payload_and_hw(msg, rgb_from_compressed_msg if compressed_rgb else None, "bad_image_data")
+                if got is None:
+                    continue
+                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), *got, t_ns):
                     skip(d.reason.value)
             elif conn.topic == depth_topic:
-                payload, hw = msg, (getattr(msg, "height", 0), getattr(msg, "width", 0))
-                if compressed_depth:
-                    try:
-                        payload = depth_m_from_compressed_depth_msg(msg)
-                    except ConversionError:
-                        skip("bad_depth_data")
-                        continue
-                    hw = payload.shape[:2]
-                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), payload, hw)
+                got = payload_and_hw(msg, depth_m_from_compressed_depth_msg if compressed_depth else None, "bad_depth_data")
+                if got is None:
+                    continue
+                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), *got)
             elif conn.topic == info_topic:
                 try:
                     K, hw = intrinsics_from_msg(msg)

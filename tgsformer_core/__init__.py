@@ -18,6 +18,7 @@ The flat public API is re-exported here (as gsplat's ``__init__`` does); heavy o
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 # Public name -> the module that defines it. Resolved on first access (PEP 562), so that
@@ -58,13 +59,26 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from tgsformer_core.runtime.pipeline import MappingPipeline
 
 
-def __getattr__(name: str) -> Any:
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'tgsformer_core' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+
+# The one lazy-export mechanism of the package __init__ files (this one, geometry, runtime):
+# light packages stay importable without torch (msg_conversions uses geometry.conventions;
+# runtime.threads sets OpenMP's environment before torch loads).
+def _lazy_getattr(package: str, table: dict[str, str], namespace: dict[str, Any]) -> Callable[[str], Any]:
+    """``__getattr__`` for ``package``: ``table[name]`` is imported on first access and the value is
+    stored in ``namespace`` (the package's ``globals()``), so later lookups skip this function."""
+
+    def __getattr__(name: str) -> Any:
+        module = table.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(module), name)
+        namespace[name] = value
+        return value
+
+    return __getattr__
+
+
+__getattr__ = _lazy_getattr(__name__, _PUBLIC, globals())
 
 
 def __dir__() -> list[str]:

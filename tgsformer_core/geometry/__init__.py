@@ -5,8 +5,7 @@ Brute-force references of every fast op live in :mod:`._torch_impl` (tests compa
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from tgsformer_core import _lazy_getattr
 
 # resolved on first access (PEP 562): the light ``conventions`` module must not import torch
 _PUBLIC = {
@@ -19,10 +18,4 @@ _PUBLIC = {
 __all__ = ["GaussianSet", "VoxelGrid", "primitive_confidence", "splat_to_grid", "voxel_fusion"]  # == sorted(_PUBLIC)
 
 
-def __getattr__(name: str) -> Any:
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'tgsformer_core.geometry' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = _lazy_getattr(__name__, _PUBLIC, globals())

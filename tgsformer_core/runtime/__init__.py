@@ -7,8 +7,9 @@ OpenMP's environment before anything imports torch."""
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from tgsformer_core import _lazy_getattr
 
 _PUBLIC = {
     "FrameSync": "tgsformer_core.runtime.frame_sync",
@@ -22,8 +23,4 @@ if TYPE_CHECKING:
     from tgsformer_core.runtime.pipeline import MappingPipeline
 
 
-def __getattr__(name: str) -> Any:
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'tgsformer_core.runtime' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+__getattr__ = _lazy_getattr(__name__, _PUBLIC, globals())
