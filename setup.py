@@ -13,7 +13,7 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=["tgsformer_core", "tgsformer_core.*", "tgsformer_ros", "tgsformer_ros.*", "msg_conversions", "msg_conversions.*", "bags", "bags.*"]),
-    package_data={"tgsformer_core": ["models/presets/*.yaml", "checkpoints/*/*.safetensors", "checkpoints/*/*.yaml", "checkpoints/*/*.json"]},
+    package_data={"tgsformer_core": ["models/presets/*.yaml", "checkpoints/*/*.safetensors", "checkpoints/*/*.yaml", "checkpoints/*/*.json", "geometry/native/*.c"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),

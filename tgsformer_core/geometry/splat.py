@@ -100,9 +100,7 @@ def _check_points(points: Tensor, gs: GaussianSet) -> None:
     if not points.is_floating_point():
         raise InputError(f"points: expected a floating dtype, got {points.dtype}")
     if points.dtype != gs.dtype or points.device != gs.device:
-        raise InputError(
-            f"points: expected dtype {gs.dtype} on {gs.device} like the Gaussians, got {points.dtype} on {points.device}"
-        )
+        raise InputError(f"points: expected dtype {gs.dtype} on {gs.device} like the Gaussians, got {points.dtype} on {points.device}")
     if points.numel() and not bool(torch.isfinite(points).all()):
         raise InputError("points: expected finite world coordinates, got NaN or Inf")
 
@@ -346,6 +344,7 @@ def splat_to_grid(
     grid: VoxelGrid,
     radius_sigma: float = 3.0,
     max_pairs_per_chunk: int = DEFAULT_MAX_PAIRS_PER_CHUNK,
+    use_native: bool | None = None,
 ) -> Tensor:
     """Splat Gaussians onto every voxel centre of a regular grid (paper eqs. 2-5).
 
@@ -356,6 +355,11 @@ def splat_to_grid(
             at most this (> 0).
         max_pairs_per_chunk: bound on the pairs evaluated at once (a memory knob; the result
             only changes by float summation order).
+        use_native: None (default) runs the C kernel (:mod:`tgsformer_core.geometry.native`)
+            when it applies, i.e. float32 CPU Gaussians and no gradient to record (under
+            ``torch.no_grad`` or with inputs that require none), and the torch path otherwise or
+            when the kernel cannot be built; False always runs the torch path; True requires the
+            kernel's conditions (``InputError`` otherwise).
 
     Returns:
         ``[X, Y, Z, C]`` probabilities in ``gs``'s dtype and device: channel 0 is empty
@@ -366,6 +370,12 @@ def splat_to_grid(
         raise TypeError(f"grid: expected a VoxelGrid, got {type(grid).__name__}")
     radius_sigma = _check_radius(radius_sigma)
     budget = _check_budget(max_pairs_per_chunk)
+    if use_native is not False and _native_applies(gs):
+        out = _splat_to_grid_native(gs, grid, radius_sigma)
+        if out is not None:
+            return out
+    elif use_native is True:
+        raise InputError("use_native=True: the native splat needs float32 CPU Gaussians without autograd (torch.no_grad or detached inputs)")
     acc = _Accumulators(grid.num_voxels, gs.sem_logits.shape[1], gs.means)
     if len(gs):
         terms = _gaussian_terms(gs, radius_sigma)
@@ -379,6 +389,78 @@ def splat_to_grid(
                 _splat_columns(cols.take(ca, cb), chunk.probs, grid.voxel_size_m, radius_sigma, acc)
             del chunk, cols
     return acc.probabilities().reshape(*grid.dims, -1)
+
+
+def _native_applies(gs: GaussianSet) -> bool:
+    """The C kernel computes float32 sums on the CPU and records no autograd graph."""
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (gs.means, gs.scales, gs.rotations, gs.opacities, gs.sem_logits))
+    return not needs_grad and gs.means.device.type == "cpu" and gs.dtype == torch.float32
+
+
+def _splat_to_grid_native(gs: GaussianSet, grid: VoxelGrid, radius_sigma: float) -> Tensor | None:
+    """:func:`splat_to_grid` through ``native/splat_grid.c`` (None when the kernel is unavailable).
+
+    The per-Gaussian terms (``Sigma``, ``Lambda``, ``1 / norm``, ``softmax(c)``) come from
+    :func:`_gaussian_terms`, as in the torch path, and the Gaussians are visited in the same
+    grid-block order, so every voxel sums its pairs in the torch path's order."""
+    from tgsformer_core.geometry.native import splat_grid_kernel
+
+    kernels = splat_grid_kernel()
+    if kernels is None:
+        return None
+    accumulate, finish = kernels
+    with torch.no_grad():
+        C1 = gs.sem_logits.shape[1]
+        empty = torch.ones(grid.num_voxels, dtype=torch.float64)  # product of (1 - a g)
+        out = torch.zeros(grid.num_voxels, C1 + 1, dtype=torch.float32)  # columns 1..: the class sums, then probabilities
+        if len(gs):
+            terms = _gaussian_terms(gs, radius_sigma)
+            order = _spatial_order(terms.means, torch.nonzero(_grid_boxes(terms, grid) > 0).squeeze(1), grid).contiguous()
+            cov = covariance(gs.scales, gs.rotations)
+            P = terms.prec
+            table = (
+                torch.stack(
+                    [
+                        *terms.means.unbind(1),
+                        cov[:, 0, 0],
+                        cov[:, 0, 1],
+                        cov[:, 1, 1],
+                        P[:, 0, 0],
+                        P[:, 0, 1],
+                        P[:, 0, 2],
+                        P[:, 1, 1],
+                        P[:, 1, 2],
+                        P[:, 2, 2],
+                        terms.opacities,
+                        terms.inv_norm,
+                    ],
+                    dim=1,
+                )
+                .to(torch.float64)
+                .contiguous()
+            )
+            probs = terms.probs.to(torch.float32).contiguous()
+            X, Y, Z = grid.dims
+            ox, oy, oz = (float(o) for o in grid.origin_m)
+            accumulate(
+                int(order.numel()),
+                order.data_ptr(),
+                table.data_ptr(),
+                probs.data_ptr(),
+                C1,
+                ox,
+                oy,
+                oz,
+                float(grid.voxel_size_m),
+                X,
+                Y,
+                Z,
+                float(radius_sigma) ** 2,
+                empty.data_ptr(),
+                out.data_ptr(),
+            )
+        finish(grid.num_voxels, C1 + 1, empty.data_ptr(), out.data_ptr())
+        return out.reshape(*grid.dims, -1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -439,9 +521,7 @@ def _gauss_cells(lo: Tensor, size: Tensor, cells: _PointCells) -> tuple[Tensor, 
     return gauss[found], pos[found]
 
 
-def _splat_point_pairs(
-    terms: _GaussianTerms, points: Tensor, cells: _PointCells, gauss: Tensor, cell: Tensor, radius_sigma: float, acc: _Accumulators
-) -> None:
+def _splat_point_pairs(terms: _GaussianTerms, points: Tensor, cells: _PointCells, gauss: Tensor, cell: Tensor, radius_sigma: float, acc: _Accumulators) -> None:
     """Expand (Gaussian, cell) pairs to (Gaussian, point) pairs, evaluate and accumulate."""
     counts = cells.count.index_select(0, cell)
     pair, k = _pair_offsets(counts)

@@ -193,6 +193,11 @@ class GaussianMemory:
         self._alloc_storage(initial_capacity)
 
     # -- storage ---------------------------------------------------------------------------
+    # Storage is allocated outside inference mode even when a step runs inside it
+    # (MappingPipeline.process): inference tensors could not be written in place afterwards
+    # (load, spill page-in, reset) outside inference mode, and writing into ordinary tensors
+    # from inside it is allowed.
+    @torch.inference_mode(False)
     def _alloc_storage(self, capacity: int) -> None:
         z = lambda *s: torch.zeros(*s, device=self.device, dtype=self.dtype)  # noqa: E731
         self._cap = capacity
@@ -215,6 +220,7 @@ class GaussianMemory:
         names = ["_means", "_scales", "_rotations", "_opacities", "_sem_logits", "_keys", "_cells", "_alive", "_free"]
         return names + (["_features"] if self._features is not None else [])
 
+    @torch.inference_mode(False)
     def _ensure_capacity(self, needed: int) -> None:
         if needed <= self._cap:
             return
