@@ -191,3 +191,46 @@ def test_build_is_cached_per_source(tmp_path):
     assert second.returncode == 0 and json.loads(second.stdout.strip().splitlines()[-1])["status"] == status
     assert libs[0].stat().st_mtime_ns == mtime  # reused, not rebuilt
     assert not list(tmp_path.glob(".splat_grid-*"))  # no temporary left behind
+
+
+# --------------------------------------------------------------------------------------------
+# deformable image aggregation
+# --------------------------------------------------------------------------------------------
+def _deformable_case(seed: int, E: int = 48, G: int = 4, L: int = 4, P: int = 9, N: int = 300):
+    g = torch.Generator().manual_seed(seed)
+    feats = [torch.randn(1, E, 30 // 2**lv + 1, 40 // 2**lv + 3, generator=g) for lv in range(L)]
+    grid = torch.rand(N, P, 2, generator=g) * 2.6 - 1.3  # about a fifth of the points outside the image
+    grid[::9] = -2.0  # points behind the camera (as DeformableAggregation marks them)
+    grid[1, 0] = torch.tensor([-1.0, 1.0])  # on the image border: half the corners outside
+    grid[2, -1] = torch.tensor([1.0 - 1e-7, -1.0 + 1e-7])
+    weights = torch.rand(N, G, L, P, generator=g).reshape(N, G, -1).softmax(-1).reshape(N, G, L, P)
+    return feats, grid, weights
+
+
+@needs_native
+@pytest.mark.parametrize(("seed", "E", "G", "L", "P"), [(0, 48, 4, 4, 9), (1, 32, 8, 3, 7), (2, 16, 1, 1, 1), (3, 24, 2, 4, 13)])
+def test_native_deformable_sample_matches_torch_and_reference(seed, E, G, L, P):
+    from tgsformer_core.models._torch_impl import deformable_sample_reference
+    from tgsformer_core.models.encoder_block import deformable_sample
+
+    feats, grid, weights = _deformable_case(seed, E, G, L, P)
+    with torch.no_grad():
+        fast = deformable_sample(feats, grid, weights)
+        slow = deformable_sample(feats, grid, weights, use_native=False)
+        ref = deformable_sample_reference(feats, grid, weights)
+    assert native.native_status().get("deformable_sample", "").startswith("loaded")
+    assert fast.shape == (grid.shape[0], E) and bool(fast.abs().sum() > 0)
+    assert torch.equal(fast[::9], torch.zeros_like(fast[::9]))  # behind the camera: zeros
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fast, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_deformable_sample_with_autograd_takes_the_torch_path():
+    from tgsformer_core.models.encoder_block import deformable_sample
+
+    feats, grid, weights = _deformable_case(4, N=20)
+    weights.requires_grad_(True)
+    out = deformable_sample(feats, grid, weights)
+    assert out.requires_grad
+    out.sum().backward()
+    assert weights.grad is not None and bool(weights.grad.abs().sum() > 0)

@@ -76,6 +76,13 @@ class CameraContext:
         q = rotmat_to_quat(self.R_world_cam)
         self.q_cam_world = q * q.new_tensor([1.0, -1.0, -1.0, -1.0])  # conjugate
 
+    def feats_channels_last(self) -> list[Tensor]:
+        """Per level ``[h_l, w_l, E]`` contiguous copies of ``feats`` (batch item 0), made once per
+        context: the native deformable sampler reads each pixel's E-vector contiguously."""
+        if getattr(self, "_feats_hwc", None) is None:
+            self._feats_hwc = [f[0].permute(1, 2, 0).contiguous() for f in self.feats]
+        return self._feats_hwc
+
     def to_cam(self, points: Tensor) -> Tensor:
         """``points: [..., 3]`` world -> ``[..., 3]`` camera optical frame."""
         return points @ self.R_cam_world.transpose(0, 1) + self.t_cam_world
@@ -91,9 +98,7 @@ class AnchorEncoder(nn.Module):
 
     def __init__(self, embed_dim: int) -> None:
         super().__init__()
-        self.mlp = nn.Sequential(
-            nn.Linear(11 + N_OCCUPIED_CLASSES, embed_dim), nn.ReLU(inplace=True), nn.Linear(embed_dim, embed_dim), nn.LayerNorm(embed_dim)
-        )
+        self.mlp = nn.Sequential(nn.Linear(11 + N_OCCUPIED_CLASSES, embed_dim), nn.ReLU(inplace=True), nn.Linear(embed_dim, embed_dim), nn.LayerNorm(embed_dim))
 
     def forward(self, gs: GaussianSet, ctx: CameraContext) -> Tensor:
         x = torch.cat(
@@ -168,12 +173,46 @@ class SparseSelfEncoding(nn.Module):
         return out[inv]
 
 
+def _native_deformable_applies(feats: list[Tensor], grid: Tensor, weights: Tensor) -> bool:
+    """The C sampler computes float32 on the CPU and records no autograd graph."""
+    tensors = [*feats, grid, weights]
+    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        return False
+    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors) and weights.shape[1] <= 64
+
+
+def _deformable_sample_native(feats_hwc: list[Tensor], grid: Tensor, weights: Tensor) -> Tensor | None:
+    """:func:`deformable_sample` through ``geometry/native/deformable_sample.c`` (None when unavailable).
+
+    ``feats_hwc``: per level ``[h_l, w_l, E]`` contiguous float32."""
+    from tgsformer_core.geometry.native import deformable_sample_kernel
+
+    kernel = deformable_sample_kernel()
+    if kernel is None:
+        return None
+    N, G, L, P = weights.shape
+    E = feats_hwc[0].shape[2]
+    grid_c, w_c = grid.contiguous(), weights.contiguous()
+    ptrs = torch.tensor([f.data_ptr() for f in feats_hwc], dtype=torch.int64)
+    hw = torch.tensor([[f.shape[0], f.shape[1]] for f in feats_hwc], dtype=torch.int64)
+    out = torch.empty(N, E, dtype=torch.float32)
+    kernel(N, P, L, G, E, ptrs.data_ptr(), hw.data_ptr(), grid_c.data_ptr(), w_c.data_ptr(), out.data_ptr())
+    return out
+
+
 def deformable_sample(
     feats: list[Tensor],  # per level [1, E, h_l, w_l]
     grid: Tensor,  # [N, P, 2] normalised (x, y), grid_sample's align_corners=False convention
     weights: Tensor,  # [N, G, L, P] weight of each level x point, per channel group
+    feats_hwc: list[Tensor] | None = None,  # per level [h_l, w_l, E] contiguous copies of feats (for the C sampler)
+    use_native: bool | None = None,
 ) -> Tensor:  # [N, E]
     """``out[n, g-th channel group] = sum_{l, p} weights[n, g, l, p] * bilinear(feats_l, grid[n, p])``.
+
+    Where no gradient is needed (float32 CPU; ``use_native`` None) the C sampler of
+    :mod:`tgsformer_core.geometry.native` computes it in one pass over the points, reading
+    ``feats_hwc`` (made here when not given); ``use_native=False`` forces the torch path below
+    (also the fallback when the kernel cannot be built).
 
     One ``F.grid_sample`` per level (bilinear, zero padding, ``align_corners=False``) with the
     points laid out ``[P, N]``, so the sampled ``[E, P, N]`` keeps the long ``N`` axis innermost
@@ -187,6 +226,11 @@ def deformable_sample(
     E = feats[0].shape[1]
     if E % G:
         raise InputError(f"weights: expected a number of groups dividing E={E}, got {G}")
+    if use_native is not False and feats[0].shape[0] == 1 and _native_deformable_applies(feats, grid, weights):
+        hwc = feats_hwc if feats_hwc is not None else [f[0].permute(1, 2, 0).contiguous() for f in feats]
+        out = _deformable_sample_native(hwc, grid, weights)
+        if out is not None:
+            return out
     grid_pn = grid.transpose(0, 1)[None]  # [1, P, N, 2]
     w = weights.permute(2, 1, 3, 0)[:, :, None]  # [L, G, 1, P, N]
     agg = None
@@ -239,7 +283,8 @@ class DeformableAggregation(nn.Module):
         grid = torch.stack([(uv[..., 0] + 0.5) / W * 2 - 1, (uv[..., 1] + 0.5) / H * 2 - 1], -1)
         grid = torch.where(front[..., None], grid, torch.full_like(grid, -2.0))  # behind: outside -> 0
         w = self.weights(x).reshape(N, self.groups, -1).softmax(-1).reshape(N, self.groups, self.n_levels, self.n_points)
-        return self.out(deformable_sample(ctx.feats, grid, w))
+        hwc = ctx.feats_channels_last() if _native_deformable_applies(ctx.feats, grid, w) else None
+        return self.out(deformable_sample(ctx.feats, grid, w, hwc))
 
 
 class FFN(nn.Module):

@@ -12,8 +12,11 @@ Build: ``$CC`` (default ``cc``) ``-O3 -std=c99 -fPIC -shared -ffp-contract=off``
 the same floating-point results), into ``$TGSFORMER_NATIVE_CACHE`` (default
 ``$XDG_CACHE_HOME/tgsformer/native`` or ``~/.cache/tgsformer/native``), one file per source hash,
 compiler and platform, written atomically (concurrent first uses are safe). Without a working C
-compiler, or with ``TGSFORMER_NATIVE=0``, :func:`splat_grid_kernel` returns None and callers use
-the torch path; the reason is logged once (``native_status()`` reports it).
+compiler, or with ``TGSFORMER_NATIVE=0``, the ``*_kernel()`` functions return None and callers
+use the torch path; the reason is logged once per kernel (``native_status()`` reports it).
+
+Kernels: ``splat_grid.c`` (``geometry.splat.splat_to_grid``), ``deformable_sample.c``
+(``models.encoder_block.deformable_sample``).
 """
 
 from __future__ import annotations
@@ -124,6 +127,18 @@ def splat_grid_kernel():
         finish.restype = None
         finish.argtypes = [_i64, _i64, _ptr, _ptr]
     return fn, finish
+
+
+def deformable_sample_kernel():
+    """``tgs_deformable_sample`` of ``deformable_sample.c`` with its argument types, or None."""
+    lib = load("deformable_sample")
+    if lib is None:
+        return None
+    fn = lib.tgs_deformable_sample
+    if fn.restype is not None or not fn.argtypes:
+        fn.restype = None
+        fn.argtypes = [_i64, _i64, _i64, _i64, _i64, _ptr, _ptr, _ptr, _ptr, _ptr]
+    return fn
 
 
 def reset_cache_for_tests() -> None:
