@@ -234,3 +234,23 @@ def test_deformable_sample_with_autograd_takes_the_torch_path():
     assert out.requires_grad
     out.sum().backward()
     assert weights.grad is not None and bool(weights.grad.abs().sum() > 0)
+
+
+# --------------------------------------------------------------------------------------------
+# max / argmax over the class axis
+# --------------------------------------------------------------------------------------------
+@needs_native
+def test_max_last_dim_matches_torch_max_with_ties_and_nan():
+    g = torch.Generator().manual_seed(11)
+    x = torch.rand(7, 5, 3, 12, generator=g)
+    x[0, 0, 0] = 0.25  # a row of ties: the first index wins, as torch.max
+    x[1, 2, 1, 3:6] = 2.0
+    x[2, 1, 2, 4] = float("nan")  # NaN is the row's maximum
+    x[3, 3, 0, 0] = float("nan")
+    x[3, 3, 0, 7] = float("nan")
+    values, indices = native.max_last_dim(x)
+    ref_v, ref_i = torch.max(x, -1)
+    assert torch.equal(indices, ref_i)
+    torch.testing.assert_close(values, ref_v, equal_nan=True, rtol=0, atol=0)
+    assert native.max_last_dim(x.double()) is None  # only float32 qualifies
+    assert native.max_last_dim(x[..., :0]) is None

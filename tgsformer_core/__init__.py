@@ -59,7 +59,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from tgsformer_core.runtime.pipeline import MappingPipeline
 
 
-
 # The one lazy-export mechanism of the package __init__ files (this one, geometry, runtime):
 # light packages stay importable without torch (msg_conversions uses geometry.conventions;
 # runtime.threads sets OpenMP's environment before torch loads).

@@ -143,6 +143,4 @@ def resolve_embodied_root(root: Path) -> Path:
     for cand in (root, root / "scene_occ"):
         if (cand / "global_occ_package").is_dir():
             return cand
-    raise FileNotFoundError(
-        f"root: expected an EmbodiedOcc-ScanNet folder with global_occ_package/ (or <root>/scene_occ/), got {root}"
-    )
+    raise FileNotFoundError(f"root: expected an EmbodiedOcc-ScanNet folder with global_occ_package/ (or <root>/scene_occ/), got {root}")

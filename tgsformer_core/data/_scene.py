@@ -339,8 +339,15 @@ def _wall_tv(rng) -> tuple[list[dict], float, float]:
 def _stool(rng) -> tuple[list[dict], float, float]:
     r, hs = rng.uniform(0.15, 0.22), rng.uniform(0.45, 0.75)
     s = _class_style(rng, CHAIR)
-    return [_part((0, 0, hs - 0.025), (r, r, 0.025), CHAIR, s), _part((0, 0, (hs - 0.05) / 2), (0.03, 0.03, (hs - 0.05) / 2), CHAIR, s),
-            _part((0, 0, 0.02), (r * 0.9, r * 0.9, 0.02), CHAIR, s)], 2 * r, 2 * r
+    return (
+        [
+            _part((0, 0, hs - 0.025), (r, r, 0.025), CHAIR, s),
+            _part((0, 0, (hs - 0.05) / 2), (0.03, 0.03, (hs - 0.05) / 2), CHAIR, s),
+            _part((0, 0, 0.02), (r * 0.9, r * 0.9, 0.02), CHAIR, s),
+        ],
+        2 * r,
+        2 * r,
+    )
 
 
 def _office_chair(rng) -> tuple[list[dict], float, float]:
@@ -357,8 +364,15 @@ def _floor_lamp(rng) -> tuple[list[dict], float, float]:
     h = rng.uniform(1.3, 1.8)
     s = _class_style(rng, OBJECTS)
     shade = _style(rng, (0.95, 0.9, 0.8), patterns=(PATTERN_PLAIN,))
-    return [_part((0, 0, 0.015), (0.15, 0.15, 0.015), OBJECTS, s), _part((0, 0, h / 2), (0.015, 0.015, h / 2), OBJECTS, s),
-            _part((0, 0, h + 0.1), (0.2, 0.2, 0.13), OBJECTS, shade)], 0.4, 0.4
+    return (
+        [
+            _part((0, 0, 0.015), (0.15, 0.15, 0.015), OBJECTS, s),
+            _part((0, 0, h / 2), (0.015, 0.015, h / 2), OBJECTS, s),
+            _part((0, 0, h + 0.1), (0.2, 0.2, 0.13), OBJECTS, shade),
+        ],
+        0.4,
+        0.4,
+    )
 
 
 def _plant(rng) -> tuple[list[dict], float, float]:
@@ -370,7 +384,9 @@ def _plant(rng) -> tuple[list[dict], float, float]:
     for _ in range(int(rng.integers(2, 4))):  # stacked, shrinking foliage blocks, each rotated
         r = pot_r * rng.uniform(1.0, 1.8)
         hh = rng.uniform(0.12, 0.3)
-        parts.append(_part((rng.normal(0, 0.03), rng.normal(0, 0.03), z + hh), (r, r * rng.uniform(0.7, 1.0), hh), OBJECTS, leaf) | {"yaw_local": rng.uniform(0, np.pi)})
+        parts.append(
+            _part((rng.normal(0, 0.03), rng.normal(0, 0.03), z + hh), (r, r * rng.uniform(0.7, 1.0), hh), OBJECTS, leaf) | {"yaw_local": rng.uniform(0, np.pi)}
+        )
         z += 1.5 * hh
     return parts, 2 * pot_r * 1.8, 2 * pot_r * 1.8
 
@@ -380,8 +396,11 @@ def _desk_monitor(rng, Ht: float, D: float) -> list[dict]:
     mw = rng.uniform(0.45, 0.7)
     mh = mw * 0.6
     s = _class_style(rng, TVS)
-    return [_part((0, -D / 4, Ht + 0.1 + mh / 2), (mw / 2, 0.025, mh / 2), TVS, s), _part((0, -D / 4, Ht + 0.05), (0.03, 0.03, 0.05), TVS, s),
-            _part((0, D / 8, Ht + 0.012), (0.22, 0.07, 0.012), OBJECTS, _class_style(rng, OBJECTS))]
+    return [
+        _part((0, -D / 4, Ht + 0.1 + mh / 2), (mw / 2, 0.025, mh / 2), TVS, s),
+        _part((0, -D / 4, Ht + 0.05), (0.03, 0.03, 0.05), TVS, s),
+        _part((0, D / 8, Ht + 0.012), (0.22, 0.07, 0.012), OBJECTS, _class_style(rng, OBJECTS)),
+    ]
 
 
 def _counter(rng, W: float, H_room: float) -> tuple[list[dict], float, float]:
@@ -538,9 +557,7 @@ def _place_on_supports(placer: _Placer, rng, n: int) -> None:
         # axis-aligned placement inside the (AABB of the) support top, shrunk for rotated tops
         cx = rng.uniform(x0 + w / 2 + 0.05, x1 - w / 2 - 0.05)
         cy = rng.uniform(y0 + d / 2 + 0.05, y1 - d / 2 - 0.05)
-        placer.items.append(
-            _part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))}
-        )
+        placer.items.append(_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))})
 
 
 def _place_floor_clutter(placer: _Placer, rng, n: int) -> None:
@@ -680,7 +697,9 @@ def build_room(
 
     wood = [(0.55, 0.38, 0.22), (0.7, 0.55, 0.38), (0.45, 0.3, 0.18), (0.6, 0.6, 0.58), (0.35, 0.35, 0.38), (0.85, 0.85, 0.82)]
     walls = [(0.9, 0.9, 0.87), (0.85, 0.82, 0.75), (0.75, 0.82, 0.85), (0.88, 0.8, 0.8), (0.8, 0.85, 0.78), (0.6, 0.62, 0.65), (0.95, 0.93, 0.85)]
-    floor_style = _style(rng, wood[int(rng.integers(len(wood)))], patterns=(PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE, PATTERN_TILES, PATTERN_GRAIN), scale=(0.15, 0.6))
+    floor_style = _style(
+        rng, wood[int(rng.integers(len(wood)))], patterns=(PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE, PATTERN_TILES, PATTERN_GRAIN), scale=(0.15, 0.6)
+    )
     wall_style = _style(rng, walls[int(rng.integers(len(walls)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_STRIPES, PATTERN_TILES), scale=(0.2, 1.0))
     wall_style["color_b"] = np.clip(wall_style["color_a"] * rng.uniform(0.85, 0.95), 0, 1)
     ceil_style = _style(rng, (0.95, 0.95, 0.94), patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_TILES), scale=(0.3, 1.0))

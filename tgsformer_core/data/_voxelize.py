@@ -52,9 +52,7 @@ def voxelize_room(
     axes = [origin[a] + voxel_size_m * (np.arange(n) + 0.5) for a, n in enumerate((X, Y, Z))]
     ins = [(axes[a] > room.lo[a]) & (axes[a] < room.hi[a]) for a in range(3)]
     labels[np.ix_(ins[0], ins[1], ins[2])] = EMPTY
-    both = BoxSet(
-        *(np.concatenate([getattr(room.shell, f), getattr(room.boxes, f)]) for f in BoxSet.__dataclass_fields__)
-    )
+    both = BoxSet(*(np.concatenate([getattr(room.shell, f), getattr(room.boxes, f)]) for f in BoxSet.__dataclass_fields__))
     prio = np.array([PAINT_PRIORITY[int(v)] for v in both.label])
     order = np.argsort(prio, kind="stable")
     _paint(labels, origin, voxel_size_m, both, order)

@@ -383,7 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="processes (one scene each at a time)")
     p.add_argument("--write-labels", action="store_true", help="also write per-pixel label PNGs")
-    p.add_argument("--world", default="train", choices=sorted(WORLDS), help="generator settings: train (default), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), v1")
+    p.add_argument(
+        "--world",
+        default="train",
+        choices=sorted(WORLDS),
+        help="generator settings: train (default), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), v1",
+    )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     cfg = world_config(a.world, write_labels=a.write_labels)

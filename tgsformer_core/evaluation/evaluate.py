@@ -112,7 +112,9 @@ def evaluate_local(model, dataset, info: DistInfo | None = None, progress: bool 
 
 
 @torch.no_grad()
-def evaluate_embodied(model, dataset, info: DistInfo | None = None, progress: bool = True, max_scenes: int | None = None, max_frames: int | None = None) -> dict[str, Any]:
+def evaluate_embodied(
+    model, dataset, info: DistInfo | None = None, progress: bool = True, max_scenes: int | None = None, max_frames: int | None = None
+) -> dict[str, Any]:
     """Embodied protocol over ``dataset`` (an ``EmbodiedScanNetDataset``, one item per scene)."""
     from tgsformer_core.data.occscannet import frame_from_batch
     from tgsformer_core.geometry.grid import VoxelGrid
@@ -235,7 +237,11 @@ def run_eval(args: argparse.Namespace) -> dict[str, Any]:
         ds = OccScanNetDataset(args.data, split=args.split, image_hw=tuple(cfg.image_hw))
         r = evaluate_local(model, ds, info, progress=args.progress, max_frames=args.max_frames)
         results["local"] = {"box": r["box"], "fov": r["fov"], "primitives_per_frame": r["primitives_per_frame"]}
-        text += [format_table(r["box"], "local protocol, whole box"), format_table(r["fov"], "local protocol, camera frustum (ISO)"), f"primitives per frame: {r['primitives_per_frame']:.0f}"]
+        text += [
+            format_table(r["box"], "local protocol, whole box"),
+            format_table(r["fov"], "local protocol, camera frustum (ISO)"),
+            f"primitives per frame: {r['primitives_per_frame']:.0f}",
+        ]
     if args.protocol in ("embodied", "both"):
         names = VARIANTS if args.variants == "all" else tuple(v.strip() for v in args.variants.split(","))
         ds = EmbodiedScanNetDataset(args.data, split=args.split, image_hw=tuple(cfg.image_hw))

@@ -259,4 +259,6 @@ class GaussianSet:
         has_feat = {s.features is not None for s in sets}
         if len(has_feat) != 1:
             raise InputError("GaussianSet.cat: some sets have features and some do not")
-        return GaussianSet(**{f.name: (None if getattr(sets[0], f.name) is None else torch.cat([getattr(s, f.name) for s in sets])) for f in fields(GaussianSet)})
+        return GaussianSet(
+            **{f.name: (None if getattr(sets[0], f.name) is None else torch.cat([getattr(s, f.name) for s in sets])) for f in fields(GaussianSet)}
+        )

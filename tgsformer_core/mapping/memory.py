@@ -441,7 +441,9 @@ class GaussianMemory:
         cand = cand[inside]
         if pixel_valid is not None:
             if not isinstance(pixel_valid, Tensor) or pixel_valid.shape != (H, W) or pixel_valid.dtype != torch.bool:
-                raise InputError(f"pixel_valid: expected a [{H}, {W}] bool tensor, got {getattr(pixel_valid, 'shape', type(pixel_valid).__name__)} {getattr(pixel_valid, 'dtype', '')}")
+                raise InputError(
+                    f"pixel_valid: expected a [{H}, {W}] bool tensor, got {getattr(pixel_valid, 'shape', type(pixel_valid).__name__)} {getattr(pixel_valid, 'dtype', '')}"
+                )
             u, v, _ = project_to_image(self._means[cand], K, T)
             col = torch.floor(u + 0.5).long().clamp_(0, W - 1)
             row = torch.floor(v + 0.5).long().clamp_(0, H - 1)
@@ -810,7 +812,9 @@ def _verify_checksum(path: Path, metadata: dict) -> None:
     except (OSError, ValueError) as e:
         raise MapFileError(f"{path}: corrupted: cannot compute the payload checksum ({e})") from e
     if got != want:
-        raise MapFileError(f"{path}: corrupted: payload checksum mismatch (sha256 {got[:16]}..., the metadata says {str(want)[:16]}...): bytes were changed or appended after it was saved")
+        raise MapFileError(
+            f"{path}: corrupted: payload checksum mismatch (sha256 {got[:16]}..., the metadata says {str(want)[:16]}...): bytes were changed or appended after it was saved"
+        )
 
 
 def remove_orphan_temp_files(path: str | os.PathLike) -> list[Path]:

@@ -35,8 +35,6 @@ SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 """Where checkpoints shipped with the package live (``<preset>/model.safetensors``)."""
 
 
-
-
 def _weights_path(path: str | Path) -> Path:
     p = Path(path)
     return p if p.suffix == ".safetensors" else p / WEIGHTS_NAME
@@ -70,8 +68,7 @@ def load_weights(model: nn.Module, path: str | Path, strict: bool = True) -> Non
         for k in names:  # shapes first, without reading tensors
             if k in own and tuple(f.get_slice(k).get_shape()) != tuple(own[k].shape):
                 raise CheckpointError(
-                    f"checkpoint {wp}: tensor {k!r} has shape {list(f.get_slice(k).get_shape())} in the file, "
-                    f"the model expects {list(own[k].shape)}"
+                    f"checkpoint {wp}: tensor {k!r} has shape {list(f.get_slice(k).get_shape())} in the file, the model expects {list(own[k].shape)}"
                 )
         missing = [k for k in own if k not in names]
         unexpected = [k for k in names if k not in own]

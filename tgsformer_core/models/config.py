@@ -27,8 +27,6 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"
 """Folder of the built-in presets (``paper.yaml``, ``tiny.yaml``)."""
 
 
-
-
 def _choice(owner: str, name: str, value: Any, allowed: tuple) -> None:
     if value not in allowed:
         raise ConfigError(f"{owner}.{name}: expected one of {list(allowed)}, got {value!r}")
@@ -377,8 +375,10 @@ class TGSFormerConfig:
         ``allow_random_weights`` is off (see there)."""
         missing = self.random_pretrained_parts()
         if missing and not self.allow_random_weights:
-            what = {"image_encoder.pretrained_path": "EfficientNet-B7 backbone weights (a local *.safetensors)",
-                    "depth_prior.local_path": "Depth-Anything-V2 metric weights (a local folder with config.json + model.safetensors)"}
+            what = {
+                "image_encoder.pretrained_path": "EfficientNet-B7 backbone weights (a local *.safetensors)",
+                "depth_prior.local_path": "Depth-Anything-V2 metric weights (a local folder with config.json + model.safetensors)",
+            }
             lines = "; ".join(f"{k} is null (expected the {what[k]})" for k in missing)
             raise ConfigError(
                 f"TGSFormerConfig: pretrained parts would get random weights: {lines}. Set them "
@@ -408,9 +408,7 @@ class TGSFormerConfig:
         if self.embed_dim % self.temporal.n_heads:
             raise ConfigError(f"TemporalConfig.n_heads: expected a divisor of embed_dim={self.embed_dim}, got {self.temporal.n_heads}")
         if self.embed_dim % self.encoder_block.n_weight_groups:
-            raise ConfigError(
-                f"EncoderBlockConfig.n_weight_groups: expected a divisor of embed_dim={self.embed_dim}, got {self.encoder_block.n_weight_groups}"
-            )
+            raise ConfigError(f"EncoderBlockConfig.n_weight_groups: expected a divisor of embed_dim={self.embed_dim}, got {self.encoder_block.n_weight_groups}")
 
     # -- effective switches (variant is authoritative) ---------------------------------------
     @property

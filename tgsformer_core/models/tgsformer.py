@@ -244,7 +244,9 @@ class TGSFormer(nn.Module):
         c = self.cfg.lifter
         return valid_depth_pixels(frame.depth[0, 0], c.min_depth_m, c.max_depth_m)
 
-    def step(self, frame: Frame, memory, grid: VoxelGrid | None = None, all_stage_probs: bool | None = None, splat_stages: Sequence[str] | None = None) -> StepOutput:
+    def step(
+        self, frame: Frame, memory, grid: VoxelGrid | None = None, all_stage_probs: bool | None = None, splat_stages: Sequence[str] | None = None
+    ) -> StepOutput:
         """One embodied step on a batch of one frame; mutates ``memory``.
 
         Args:
@@ -261,7 +263,9 @@ class TGSFormer(nn.Module):
             raise InputError(f"frame: expected a batch of 1 for step(), got {frame.batch_size}")
         variant = self.cfg.variant
         if variant in ("tgsformer_c", "no_cavf") and getattr(memory, "fuse", True):
-            raise InputError(f"memory: variant {variant!r} keeps every primitive; expected an accumulating GaussianMemory(fuse=False) (model.new_memory()), got one that fuses")
+            raise InputError(
+                f"memory: variant {variant!r} keeps every primitive; expected an accumulating GaussianMemory(fuse=False) (model.new_memory()), got one that fuses"
+            )
         timer = _Timer()
         feats, lifted, _ = self._local(frame, timer)
         ctx = self._context(frame, feats, 0)

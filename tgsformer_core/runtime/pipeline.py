@@ -98,7 +98,9 @@ class MapVoxels:
 
 def occupied_from_probs(probs: Tensor, grid: VoxelGrid, min_confidence: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Occupied voxels of ``probs: [X, Y, Z, C]``: ``(centers [M,3], labels [M], confidence [M])``."""
-    conf, lab = probs.max(-1)
+    from tgsformer_core.geometry.native import max_last_dim
+
+    conf, lab = max_last_dim(probs) or probs.max(-1)
     occ = (lab > 0) & (lab != IGNORE_INDEX) & (conf >= min_confidence)
     idx = occ.nonzero()
     centers = grid.index_to_world(idx).cpu().numpy().astype(np.float32)
@@ -122,11 +124,16 @@ class MappingPipeline:
         map_block_voxels: voxels per block edge of the global map.
     """
 
-    def __init__(self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False, spill=None, map_block_voxels: int = 16) -> None:
+    def __init__(
+        self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False, spill=None, map_block_voxels: int = 16
+    ) -> None:
         from tgsformer_core.mapping.block_map import BlockMap
 
         self.model = model.eval()
         self.device = torch.device(device)
+        if self.device.type == "cpu":  # oneDNN's convolutions run faster on NHWC (same values up to float rounding)
+            for part in (model.image_encoder, model.depth_prior):
+                part.to(memory_format=torch.channels_last)
         self.cfg = model.cfg
         self.memory = model.new_memory()
         self.memory.track_changes()
@@ -339,7 +346,12 @@ class MappingPipeline:
             return self.empty_map(self.memory.voxel_size_m)
         conf, lab = gs.sem_logits.softmax(-1).max(-1)
         keep = gs.opacities >= PRIMITIVE_MIN_OPACITY
-        return MapVoxels(gs.means[keep].cpu().numpy().astype(np.float32), (lab[keep] + 1).cpu().numpy().astype(np.uint16), conf[keep].cpu().numpy().astype(np.float32), self.memory.voxel_size_m)
+        return MapVoxels(
+            gs.means[keep].cpu().numpy().astype(np.float32),
+            (lab[keep] + 1).cpu().numpy().astype(np.uint16),
+            conf[keep].cpu().numpy().astype(np.float32),
+            self.memory.voxel_size_m,
+        )
 
     @staticmethod
     def empty_map(voxel_size_m: float = LOCAL_VOXEL_M) -> MapVoxels:

@@ -191,7 +191,9 @@ def project_map(
     if len(labels) != len(centers):
         raise InputError(f"labels: expected [{len(centers)}] (one per centre), got {list(labels.shape)}")
     free_cells = np.asarray(free_cells, dtype=np.int64).reshape(-1, 2)
-    keep = (centers[:, 2] >= min_z_m) & (centers[:, 2] <= max_z_m) & ~np.isin(labels, np.asarray(exclude_classes, dtype=labels.dtype if labels.size else np.int64))
+    keep = (
+        (centers[:, 2] >= min_z_m) & (centers[:, 2] <= max_z_m) & ~np.isin(labels, np.asarray(exclude_classes, dtype=labels.dtype if labels.size else np.int64))
+    )
     occ = _unique_rows(cells_of(centers[keep, :2], resolution_m))
     both = np.concatenate([occ, free_cells])
     if len(both) == 0:

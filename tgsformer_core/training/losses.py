@@ -85,9 +85,7 @@ class LossConfig:
         if self.class_weights is not None:
             cw = tuple(float(w) for w in self.class_weights)
             if not all(math.isfinite(w) and w >= 0 for w in cw) or sum(cw) <= 0:
-                raise InputError(
-                    f"class_weights: expected finite values >= 0 with a positive sum, got {cw}"
-                )
+                raise InputError(f"class_weights: expected finite values >= 0 with a positive sum, got {cw}")
             object.__setattr__(self, "class_weights", cw)
         stages = tuple(self.supervised_stages)
         if len(stages) == 0:
@@ -316,21 +314,10 @@ def ssc_loss(
     fov = valid.reshape(-1) if cfg.restrict_to_fov else all_vox
     zero = _zero(p)
     out: dict[str, Tensor] = {}
-    out["focal"] = (
-        cfg.focal_weight
-        * focal_loss(p, t, fov, cfg.focal_gamma, cfg.focal_alpha, cfg.class_weights, cfg.eps)
-        if cfg.focal_weight > 0
-        else zero
-    )
-    out["lovasz"] = (
-        cfg.lovasz_weight * lovasz_softmax(p, t, all_vox) if cfg.lovasz_weight > 0 else zero
-    )
-    out["geo_scal"] = (
-        cfg.geo_scal_weight * geo_scal_loss(p, t, fov, cfg.eps) if cfg.geo_scal_weight > 0 else zero
-    )
-    out["sem_scal"] = (
-        cfg.sem_scal_weight * sem_scal_loss(p, t, fov, cfg.eps) if cfg.sem_scal_weight > 0 else zero
-    )
+    out["focal"] = cfg.focal_weight * focal_loss(p, t, fov, cfg.focal_gamma, cfg.focal_alpha, cfg.class_weights, cfg.eps) if cfg.focal_weight > 0 else zero
+    out["lovasz"] = cfg.lovasz_weight * lovasz_softmax(p, t, all_vox) if cfg.lovasz_weight > 0 else zero
+    out["geo_scal"] = cfg.geo_scal_weight * geo_scal_loss(p, t, fov, cfg.eps) if cfg.geo_scal_weight > 0 else zero
+    out["sem_scal"] = cfg.sem_scal_weight * sem_scal_loss(p, t, fov, cfg.eps) if cfg.sem_scal_weight > 0 else zero
     out["total"] = out["focal"] + out["lovasz"] + out["geo_scal"] + out["sem_scal"]
     return out
 
@@ -360,10 +347,7 @@ def multi_stage_loss(
     """
     missing = [s for s in cfg.supervised_stages if s not in stage_probs]
     if missing:
-        raise InputError(
-            f"stage_probs: expected supervised stages {list(cfg.supervised_stages)}, "
-            f"missing {missing} (got {list(stage_probs)})"
-        )
+        raise InputError(f"stage_probs: expected supervised stages {list(cfg.supervised_stages)}, missing {missing} (got {list(stage_probs)})")
     names = [s for s in stage_probs if s in cfg.supervised_stages]
     weights = multi_stage_weights(len(names))
     out: dict[str, Tensor] = {}

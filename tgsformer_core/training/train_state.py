@@ -78,7 +78,7 @@ def load_training_state(
         raise CheckpointError(f"training state: {path} is not a tgsformer training state (no header)")
     header = json.loads(meta["tgsformer_train_state"])
     tensors = load_file(str(path), device=str(map_location))
-    model_sd = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+    model_sd = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
     missing, unexpected = model.load_state_dict(model_sd, strict=False)
     if missing or unexpected:
         raise CheckpointError(f"training state {path}: missing {missing[:5]}, unexpected {unexpected[:5]}")

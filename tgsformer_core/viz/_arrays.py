@@ -92,9 +92,7 @@ def occupied_voxels(probs_or_labels: Any, grid: VoxelGrid) -> tuple[np.ndarray, 
     dims = tuple(grid.dims)
     if hasattr(x, "detach") and x.dim() == 4:  # torch probabilities: argmax on their device
         if tuple(x.shape) != (*dims, N_CLASSES):
-            raise InputError(
-                f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(x.shape)}"
-            )
+            raise InputError(f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(x.shape)}")
         if not x.is_floating_point():
             raise InputError(f"probs_or_labels: expected floating probabilities, got {x.dtype}")
         labels = x.argmax(dim=-1).cpu().numpy()
@@ -102,9 +100,7 @@ def occupied_voxels(probs_or_labels: Any, grid: VoxelGrid) -> tuple[np.ndarray, 
         a = _np("probs_or_labels", x)
         if a.ndim == 4:
             if a.shape != (*dims, N_CLASSES):
-                raise InputError(
-                    f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(a.shape)}"
-                )
+                raise InputError(f"probs_or_labels: expected [X, Y, Z, C] = {[*dims, N_CLASSES]}, got {list(a.shape)}")
             if not np.issubdtype(a.dtype, np.floating):
                 raise InputError(f"probs_or_labels: expected floating probabilities, got {a.dtype}")
             labels = a.argmax(axis=-1)
@@ -117,14 +113,9 @@ def occupied_voxels(probs_or_labels: Any, grid: VoxelGrid) -> tuple[np.ndarray, 
             bad = (labels < 0) | ((labels >= N_CLASSES) & (labels != IGNORE_INDEX))
             if bad.any():
                 v = int(labels[bad].flat[0])
-                raise InputError(
-                    f"probs_or_labels: expected labels in 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {v}"
-                )
+                raise InputError(f"probs_or_labels: expected labels in 0..{N_CLASSES - 1} or {IGNORE_INDEX}, got {v}")
         else:
-            raise InputError(
-                f"probs_or_labels: expected [X, Y, Z] labels or [X, Y, Z, {N_CLASSES}] probabilities, "
-                f"got shape {list(a.shape)}"
-            )
+            raise InputError(f"probs_or_labels: expected [X, Y, Z] labels or [X, Y, Z, {N_CLASSES}] probabilities, got shape {list(a.shape)}")
     occ = (labels != EMPTY) & (labels != IGNORE_INDEX)
     idx = np.nonzero(occ)  # tuple of 3 [M] arrays, row-major order
     origin = np.asarray(grid.origin_m, dtype=np.float32)

@@ -78,7 +78,6 @@ log and render) instead of boxes."""
 _FLUSH_TIMEOUT_S = 30.0
 
 
-
 class RerunVisualizer:
     """Logs one mapping run to Rerun through its own ``RecordingStream`` (never the global one, so
     several visualisers or tests can live in one process).
@@ -416,10 +415,7 @@ class RerunVisualizer:
         if idx is not None:
             if not self._map_cap_warned:
                 self._map_cap_warned = True
-                msg = (
-                    f"global map has {len(c)} occupied voxels, drawing a random {self.max_map_boxes} "
-                    f"(max_map_boxes)"
-                )
+                msg = f"global map has {len(c)} occupied voxels, drawing a random {self.max_map_boxes} (max_map_boxes)"
                 _log.warning(msg)
                 self.log_text(msg, level="WARN")
             c, lab = c[idx], lab[idx]

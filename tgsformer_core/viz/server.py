@@ -83,10 +83,7 @@ class _ViewerServer:
         deadline = time.monotonic() + _SERVER_START_TIMEOUT_S
         while True:
             if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"sink='serve': rerun server exited with code {self.proc.returncode} "
-                    f"(port {self.grpc_port} or {self.web_port} in use?)"
-                )
+                raise RuntimeError(f"sink='serve': rerun server exited with code {self.proc.returncode} (port {self.grpc_port} or {self.web_port} in use?)")
             try:
                 with socket.create_connection((self.host, self.grpc_port), timeout=0.2):
                     return
@@ -94,8 +91,7 @@ class _ViewerServer:
                 if time.monotonic() > deadline:
                     self.stop()
                     raise RuntimeError(
-                        f"sink='serve': rerun server not listening on {self.host}:{self.grpc_port} "
-                        f"after {_SERVER_START_TIMEOUT_S:.0f} s"
+                        f"sink='serve': rerun server not listening on {self.host}:{self.grpc_port} after {_SERVER_START_TIMEOUT_S:.0f} s"
                     ) from None
                 time.sleep(0.05)
 

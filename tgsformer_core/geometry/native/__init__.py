@@ -16,7 +16,8 @@ compiler, or with ``TGSFORMER_NATIVE=0``, the ``*_kernel()`` functions return No
 use the torch path; the reason is logged once per kernel (``native_status()`` reports it).
 
 Kernels: ``splat_grid.c`` (``geometry.splat.splat_to_grid``), ``deformable_sample.c``
-(``models.encoder_block.deformable_sample``).
+(``models.encoder_block.deformable_sample``), ``max_last_dim.c`` (``max_last_dim``: the per-voxel
+class argmax of ``runtime.pipeline.occupied_from_probs``).
 """
 
 from __future__ import annotations
@@ -139,6 +140,37 @@ def deformable_sample_kernel():
         fn.restype = None
         fn.argtypes = [_i64, _i64, _i64, _i64, _i64, _ptr, _ptr, _ptr, _ptr, _ptr]
     return fn
+
+
+def max_last_dim_kernel():
+    """``tgs_max_last_dim`` of ``max_last_dim.c`` with its argument types, or None."""
+    lib = load("max_last_dim")
+    if lib is None:
+        return None
+    fn = lib.tgs_max_last_dim
+    if not fn.argtypes:
+        fn.restype = None
+        fn.argtypes = [_i64, _i64, _ptr, _ptr, _ptr]
+    return fn
+
+
+def max_last_dim(x):
+    """``torch.max(x, -1)`` (values, indices) of a float32 CPU tensor through the C loop, or None
+    when the kernel is unavailable (or ``x`` does not qualify: other dtype / device, needs grad)."""
+    import torch
+
+    if x.dtype != torch.float32 or x.device.type != "cpu" or x.dim() < 1 or x.shape[-1] == 0 or (x.requires_grad and torch.is_grad_enabled()):
+        return None
+    fn = max_last_dim_kernel()
+    if fn is None:
+        return None
+    xc = x.detach().contiguous()
+    C = xc.shape[-1]
+    V = xc.numel() // C
+    values = torch.empty(xc.shape[:-1], dtype=torch.float32)
+    indices = torch.empty(xc.shape[:-1], dtype=torch.int64)
+    fn(V, C, xc.data_ptr(), values.data_ptr(), indices.data_ptr())
+    return values, indices
 
 
 def reset_cache_for_tests() -> None:
