@@ -43,7 +43,20 @@ def test_doctor_json_reports_this_installation(tmp_path):
     assert dds["profile_in_use"] == str(profile)
     assert dds["profiles"] == [{"from": "FASTRTPS_DEFAULT_PROFILES_FILE", "path": str(profile), "exists": True}]
     assert dds["env"]["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp" and dds["domain_id"] == 17
+    assert set(r["native"]["kernels"]) == {"splat_grid", "deformable_sample", "max_last_dim"}
+    assert all(v.startswith("loaded ") for v in r["native"]["kernels"].values()), r["native"]
     assert r["problems"] == []
+
+
+def test_doctor_names_a_broken_compiler(tmp_path):
+    bad_cc = tmp_path / "broken-cc"
+    bad_cc.write_text("#!/bin/sh\nexit 1\n")
+    bad_cc.chmod(0o755)
+    proc = run_doctor(tmp_path, "--json", CC=str(bad_cc), TGSFORMER_NATIVE_CACHE=str(tmp_path / "cache"))
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert all(v.startswith("unavailable") for v in r["native"]["kernels"].values())
+    assert any("native kernel splat_grid unavailable" in p and "torch implementation runs instead" in p for p in r["problems"])
 
 
 def test_doctor_text_names_problems(tmp_path):
@@ -53,6 +66,7 @@ def test_doctor_text_names_problems(tmp_path):
     out = proc.stdout
     assert f"torch       {torch.__version__} build=" in out
     assert "rmw=rmw_fastrtps_cpp" in out and "tf2_msgs    yes" in out
+    assert "native      splat_grid: loaded" in out
     assert "dds profile none (Fast DDS defaults)" in out
     assert f"FASTDDS_DEFAULT_PROFILES_FILE={missing} does not exist" in out
     assert "ROS_DOMAIN_ID=300 is not a domain id" in out

@@ -81,6 +81,17 @@ def torch_info() -> dict[str, Any]:
     return info
 
 
+def native_info() -> dict[str, Any]:
+    """The C kernels of the inference hot paths (``tgsformer_core.geometry.native``): built / loaded or why not."""
+    try:
+        from tgsformer_core.geometry import native
+    except Exception as err:  # noqa: BLE001 - an import failure is what the report must show
+        return {"error": f"{type(err).__name__}: {err}", "kernels": {}}
+    for kernel in (native.splat_grid_kernel, native.deformable_sample_kernel, native.max_last_dim_kernel):
+        kernel()
+    return {"enabled": native.native_enabled(), "cache": str(native.cache_dir()), "kernels": native.native_status()}
+
+
 def ros_distro(rclpy_version: str | None) -> tuple[str | None, str]:
     """(distro, how it was found)."""
     if os.environ.get("ROS_DISTRO"):
@@ -154,6 +165,12 @@ def problems(report: dict[str, Any]) -> list[str]:
         out.append(f"torch is not importable: {t['error']}")
     elif t["cuda_version"] and not t["cuda_available"]:
         out.append(f"torch is a CUDA {t['cuda_version']} build but sees no GPU (driver missing or CUDA_VISIBLE_DEVICES empty): the model runs on the CPU")
+    n = report["native"]
+    if n.get("error"):
+        out.append(f"native kernels: {n['error']}")
+    for name, status in n["kernels"].items():
+        if status.startswith("unavailable"):
+            out.append(f"native kernel {name} {status}: the torch implementation runs instead (slower; install a C compiler or set CC)")
     r = report["rclpy"]
     if r.get("error"):
         out.append(r["error"])
@@ -174,6 +191,7 @@ def collect() -> dict[str, Any]:
         "python": python_info(),
         "numpy": _dist_version("numpy"),
         "torch": torch_info(),
+        "native": native_info(),
         "rclpy": rclpy_info(),
         "tf2": tf2_info(),
         "dds": dds_info(),
@@ -194,6 +212,9 @@ def format_text(r: dict[str, Any]) -> str:
         lines.append(f"torch       {t['version']} build={t['build']} devices: {dev}")
     else:
         lines.append(f"torch       not importable ({t['error']})")
+    nat = r["native"]
+    kernels = ", ".join(f"{k}: {v.split(' ')[0]}" for k, v in nat["kernels"].items()) or nat.get("error", "none")
+    lines.append(f"native      {kernels} (cache {nat.get('cache')})")
     if ros["installed"] and "version" in ros:
         lines.append(f"rclpy       {ros['version']} distro={ros['distro']} (from {ros['distro_from']}) rmw={ros['rmw_implementation']} ({ros['location']})")
     else:
