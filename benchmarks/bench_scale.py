@@ -187,7 +187,12 @@ def main(argv: list[str] | None = None) -> int:
         f"step p50: first window {first['step_p50_ms']:.0f} ms, last {last['step_p50_ms']:.0f} ms: ratio {last['step_p50_ms'] / first['step_p50_ms']:.2f} (goal <= 1.3)",
         f"map update per changed block: first {first['update_us_per_block']:.0f} us, last {last['update_us_per_block']:.0f} us: ratio {last['update_us_per_block'] / first['update_us_per_block']:.2f} while the map grew {first['map_blocks']} -> {last['map_blocks']} blocks",
         f"baseline (same run): rebuilding all {n_rebuilt} blocks from scratch took {rebuild_s:.1f} s vs a map update p50 of {last['update_p50_ms']:.0f} ms",
-        f"RSS: peak {peak:.0f} MiB; primitives in RAM at most {max(r['prims_ram'] for r in rows)} (cap {args.max_primitives}), spilled at the end {last['prims_spilled']}",
+        f"RSS: peak {peak:.0f} MiB; primitives in RAM at most {max(r['prims_ram'] for r in rows)} (cap {args.max_primitives}), spilled at the end {last['prims_spilled']}"
+        + (
+            f"; frames over the cap with nothing farther than keep_radius_m ({pipe.spill.cfg.keep_radius_m:g} m) left to spill: {pipe.spill.stats['cap_unreachable']}"
+            if pipe.spill is not None
+            else ""
+        ),
     ]
     for g in goals:
         print(g, flush=True)

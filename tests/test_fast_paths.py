@@ -178,3 +178,24 @@ def test_pipeline_rejects_a_nan_set_before_it_reaches_the_memory(tiny_model):
     finally:
         with torch.no_grad():
             blk.bias.copy_(saved)
+
+
+def test_pipeline_outputs_and_memory_stay_writable_after_inference_mode(tiny_model):
+    """process() runs the step under torch.inference_mode; what outlives it must be ordinary
+    tensors: the kept Gaussians and the memory's storage (written in place later by load,
+    spill page-in, or a caller's insert outside inference mode)."""
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+    pipe = MappingPipeline(tiny_model, keep_gaussians=True)
+    frames = _frames(tiny_model, 2)
+    res = pipe.process(frames[0])
+    assert res.gaussians is not None and len(res.gaussians) > 0
+    assert not res.gaussians.means.is_inference()
+    res.gaussians.means.add_(1.0)  # in place, outside inference mode
+    before = len(pipe.memory)
+    extra = pipe.memory.all()
+    extra = extra.replace(means=extra.means + 50.0)  # far from everything stored
+    pipe.memory.insert(extra)  # grows the storage in place outside inference mode
+    assert len(pipe.memory) > before
+    pipe.process(frames[1])  # and inside it again
+    assert len(pipe.memory) > 0

@@ -227,6 +227,10 @@ class GaussianSet:
     def detach(self) -> GaussianSet:
         return self._map(lambda t: t.detach())
 
+    def clone(self) -> GaussianSet:
+        """A copy with its own storage (outside ``torch.inference_mode``: ordinary tensors)."""
+        return self._map(lambda t: t.clone())
+
     def replace(self, **changes: Tensor | None) -> GaussianSet:
         """A copy with some attributes replaced (validated again)."""
         kw = {f.name: getattr(self, f.name) for f in fields(self)}
