@@ -173,6 +173,22 @@ def local_rows(n: int, dims: tuple[int, int, int], repeats: int) -> list[Row]:
             f"fast {n_fast / t_fast / 1e3:.1f} M ({n_fast / 1e6:.3f} M evaluated pairs); max abs(fast - naive) {err:.1e}",
         )
     ]
+    from tgsformer_core.geometry.native import splat_grid_kernel
+
+    if splat_grid_kernel() is not None:  # the default path above is the C kernel; the torch path is the baseline
+        with torch.no_grad():
+            torch_out = splat_to_grid(gs, grid, use_native=False)
+            nerr = float((fast_out - torch_out).abs().max())
+            t_torch, t_native = paired_median_ms(lambda: splat_to_grid(gs, grid, use_native=False), lambda: splat_to_grid(gs, grid), repeats)
+        rows.append(
+            row(
+                f"local splat fwd, no grad: torch path vs C kernel ({scene})",
+                f"{t_torch:.1f} ms",
+                f"{t_native:.1f} ms",
+                f"{t_torch / t_native:.1f}x",
+                f"the C kernel (geometry/native/splat_grid.c, 1 thread) is what the rows above time; max abs(C - torch) {nerr:.1e}",
+            )
+        )
     threads = torch.get_num_threads()
     if threads != 1:  # a shared CPU makes multi-threaded runs erratic (OpenMP waits on busy cores)
         torch.set_num_threads(1)
