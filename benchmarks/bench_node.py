@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path, frame_policy: str = "newest", threads: int = 0) -> dict:
+def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_size: int, work: Path, frame_policy: str = "newest", threads: int = 0, settle_s: float = 3.0) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -54,7 +54,12 @@ def run_rate(bag: Path, rate: float, frames: int, checkpoint: str | None, queue_
             time.sleep(0.1)
         player = BagPlayer(bag, node=node, rate=rate, publish_clock=True, services=False)
         player.wait_for_subscribers(timeout_s=30, topics=list(REMAPS.values()))
-        time.sleep(0.5)
+        # The player sees the node's subscriptions before the node has finished discovering the
+        # player's publishers: in the first ~2 s of a fresh DDS participant frames are queued but
+        # not all of their pose / depth / camera_info arrive, so they wait and the queue overflows
+        # (measured: 5 of 30 frames mapped with a 0.5 s wait, 26-29 of 30 with 3 s). That is
+        # start-up, not the steady state this benchmark reports, so it waits settle_s first.
+        time.sleep(settle_s)
         player.play()
         get = lambda k: float(vals.get(k, 0))  # noqa: E731
         t1 = time.monotonic()
@@ -97,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--policies", default="newest", help="frame_policy values to compare, e.g. newest,all")
     p.add_argument("--threads", type=int, default=0, help="the node's 'threads' parameter (0 = OMP_NUM_THREADS, else 1)")
+    p.add_argument("--settle-s", type=float, default=3.0, help="wait after the subscriptions match before replaying (DDS discovery at start-up; see run_rate)")
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 90 + 5))
     import torch
@@ -106,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         bag, _ = make_demo_bag(work, seed=31, frames=args.frames, fps=args.fps)
-        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work, pol, threads=args.threads) for pol in args.policies.split(",") for r in args.rates.split(",")]
+        rows = [run_rate(bag, float(r), args.frames, args.checkpoint, args.queue_size, work, pol, threads=args.threads, settle_s=args.settle_s) for pol in args.policies.split(",") for r in args.rates.split(",")]
     print(f"machine: {platform.machine()} cpu_count={os.cpu_count()} torch={torch.__version__}; bag: {args.frames} frames at {args.fps:g} Hz; queue_size {args.queue_size}; node threads {args.threads} (0 = default)")
     print("| frame_policy | replay rate | input rate (Hz) | processed | dropped | skipped (policy) | latency p50 (ms) | latency p95 (ms) | worker p50 (ms) | memory (Gaussians) | memory (MiB) | max queue / bound | by reason |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
