@@ -93,3 +93,21 @@ def test_demo_reduced_size_records_every_frame(tmp_path):
         assert got >= want, (ent, sorted(seen))
     scal = {f for p, fs in seen.items() if "/metrics/" in p for f in fs}
     assert scal >= want, sorted(seen)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_demo_keeps_up_at_two_frames_per_second(tmp_path):
+    """At 2 frames/s (the step is ~0.1 s on this 2-core VM) the node maps nearly every frame.
+
+    Guards the GIL switch interval the mapper sets (tgsformer_ros/mapper.py: main): with
+    Python's default 5 ms the worker's torch ops waited for the executor threads and `make demo`
+    mapped 3-14 of 30 frames at 3 frames/s. 80% leaves room for a slower CI machine and for the
+    first frames arriving while DDS discovery settles."""
+    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 90 + 5)
+    from tgsformer_ros.demo import run_demo
+
+    frames = 20
+    res = run_demo(tmp_path / "demo", frames=frames, fps=2.0, progress=False, timeout_s=200)
+    assert res["frames_dropped"] == 0, res
+    assert res["frames_processed"] >= 0.8 * frames, res

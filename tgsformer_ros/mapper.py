@@ -34,6 +34,7 @@ Run: ``ros2 run tgsformer_ros mapper --ros-args -r image:=/camera/color/image_ra
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import sys
 import threading
@@ -738,6 +739,13 @@ def main(args: list[str] | None = None) -> int:
     from tgsformer_core.runtime.threads import prepare_openmp
 
     prepare_openmp()  # before torch is imported: idle OpenMP threads sleep instead of spinning
+    # The GIL switch interval (default 5 ms) is how long a Python-busy thread may keep the GIL
+    # after another thread asks for it. The worker runs ~2,000 torch ops per frame and each one
+    # releases the GIL and must get it back, while the executor's threads spin in Python
+    # (rclpy's wait-set handling): at 5 ms a frame took 1-5 s instead of ~0.1 s and `make demo`
+    # mapped 3-14 of 30 frames (4 runs of 4); at 0.2 ms it mapped 30 / 30 (4 of 4, p95 latency
+    # 194-379 ms). TGSFORMER_GIL_SWITCH_S overrides it.
+    sys.setswitchinterval(float(os.environ.get("TGSFORMER_GIL_SWITCH_S", "0.0002")))
     dds.APPLIED_NOTE = dds.apply_profile()  # before rclpy.init: the participant reads it
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
