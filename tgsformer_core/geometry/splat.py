@@ -131,9 +131,10 @@ class _GaussianTerms:
         return _GaussianTerms(*(getattr(self, f.name).index_select(0, idx) for f in fields(self)))
 
 
-def _gaussian_terms(gs: GaussianSet, radius_sigma: float) -> _GaussianTerms:
-    """Covariance-derived terms, from ``Sigma`` exactly as the reference computes it."""
-    cov = covariance(gs.scales, gs.rotations)  # [N, 3, 3]
+def _gaussian_terms(gs: GaussianSet, radius_sigma: float, cov: Tensor | None = None) -> _GaussianTerms:
+    """Covariance-derived terms, from ``Sigma`` exactly as the reference computes it
+    (``cov: [N, 3, 3]`` when the caller already has it)."""
+    cov = covariance(gs.scales, gs.rotations) if cov is None else cov  # [N, 3, 3]
     prec = torch.linalg.inv(cov)
     sxx, sxy, syy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     y_slope = sxy / sxx
@@ -414,9 +415,9 @@ def _splat_to_grid_native(gs: GaussianSet, grid: VoxelGrid, radius_sigma: float)
         empty = torch.ones(grid.num_voxels, dtype=torch.float64)  # product of (1 - a g)
         out = torch.zeros(grid.num_voxels, C1 + 1, dtype=torch.float32)  # columns 1..: the class sums, then probabilities
         if len(gs):
-            terms = _gaussian_terms(gs, radius_sigma)
-            order = _spatial_order(terms.means, torch.nonzero(_grid_boxes(terms, grid) > 0).squeeze(1), grid).contiguous()
             cov = covariance(gs.scales, gs.rotations)
+            terms = _gaussian_terms(gs, radius_sigma, cov)
+            order = _spatial_order(terms.means, torch.nonzero(_grid_boxes(terms, grid) > 0).squeeze(1), grid).contiguous()
             P = terms.prec
             table = (
                 torch.stack(

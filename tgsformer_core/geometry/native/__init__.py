@@ -116,42 +116,31 @@ def native_status() -> dict[str, str]:
 _i64, _f64, _ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 
 
-def splat_grid_kernel():
-    """``(tgs_splat_grid, tgs_splat_finish)`` of ``splat_grid.c`` with their argument types, or None."""
-    lib = load("splat_grid")
+def _bind(name: str, symbol: str, restype, argtypes: list):
+    """``symbol`` of the library built from ``<name>.c`` with its C signature, or None."""
+    lib = load(name)
     if lib is None:
         return None
-    fn, finish = lib.tgs_splat_grid, lib.tgs_splat_finish
-    if fn.restype is not _i64:
-        fn.restype = _i64
-        fn.argtypes = [_i64, _ptr, _ptr, _ptr, _i64, _f64, _f64, _f64, _f64, _i64, _i64, _i64, _f64, _ptr, _ptr]
-        finish.restype = None
-        finish.argtypes = [_i64, _i64, _ptr, _ptr]
-    return fn, finish
+    fn = getattr(lib, symbol)  # ctypes caches the function object per library: set once
+    if fn.argtypes is None:
+        fn.restype, fn.argtypes = restype, argtypes
+    return fn
+
+
+def splat_grid_kernel():
+    """``(tgs_splat_grid, tgs_splat_finish)`` of ``splat_grid.c``, or None."""
+    fn = _bind("splat_grid", "tgs_splat_grid", _i64, [_i64, _ptr, _ptr, _ptr, _i64, _f64, _f64, _f64, _f64, _i64, _i64, _i64, _f64, _ptr, _ptr])
+    return None if fn is None else (fn, _bind("splat_grid", "tgs_splat_finish", None, [_i64, _i64, _ptr, _ptr]))
 
 
 def deformable_sample_kernel():
-    """``tgs_deformable_sample`` of ``deformable_sample.c`` with its argument types, or None."""
-    lib = load("deformable_sample")
-    if lib is None:
-        return None
-    fn = lib.tgs_deformable_sample
-    if fn.restype is not None or not fn.argtypes:
-        fn.restype = None
-        fn.argtypes = [_i64, _i64, _i64, _i64, _i64, _ptr, _ptr, _ptr, _ptr, _ptr]
-    return fn
+    """``tgs_deformable_sample`` of ``deformable_sample.c``, or None."""
+    return _bind("deformable_sample", "tgs_deformable_sample", None, [_i64, _i64, _i64, _i64, _i64, _ptr, _ptr, _ptr, _ptr, _ptr])
 
 
 def max_last_dim_kernel():
-    """``tgs_max_last_dim`` of ``max_last_dim.c`` with its argument types, or None."""
-    lib = load("max_last_dim")
-    if lib is None:
-        return None
-    fn = lib.tgs_max_last_dim
-    if not fn.argtypes:
-        fn.restype = None
-        fn.argtypes = [_i64, _i64, _ptr, _ptr, _ptr]
-    return fn
+    """``tgs_max_last_dim`` of ``max_last_dim.c``, or None."""
+    return _bind("max_last_dim", "tgs_max_last_dim", None, [_i64, _i64, _ptr, _ptr, _ptr])
 
 
 def max_last_dim(x):
@@ -171,10 +160,3 @@ def max_last_dim(x):
     indices = torch.empty(xc.shape[:-1], dtype=torch.int64)
     fn(V, C, xc.data_ptr(), values.data_ptr(), indices.data_ptr())
     return values, indices
-
-
-def reset_cache_for_tests() -> None:
-    """Forget loaded libraries (tests flip ``TGSFORMER_NATIVE``)."""
-    with _lock:
-        _libs.clear()
-        _status.clear()
