@@ -166,6 +166,57 @@ def test_camera_info_missing_or_of_another_size():
     assert kinds(sync.poll(T0 + S, 0)) == [(Kind.DROP, Reason.SIZE_MISMATCH)]
 
 
+def _map_frames_with_own_info(sync, stamps):
+    """Frames whose camera_info comes with each image (as a camera driver publishes them)."""
+    for t in stamps:
+        feed(sync, t, T=pose(), steady=0)
+        assert ready(sync.poll(t, 0)).stamp_ns == t
+        sync.mapped(sync_frame_stub(t))
+
+
+def sync_frame_stub(t):
+    class _F:
+        stamp_ns = t
+        T_world_cam = pose()
+
+    return _F()
+
+
+def test_per_image_camera_info_is_waited_for_when_it_arrives_after_the_image():
+    """image and camera_info are separate topics: the image may come first. With one camera_info
+    per image, it waits for its own (up to pose_wait_s) rather than take the newest, which may
+    describe another size (the CI flake of test_bad_input_keeps_node_up_and_map_intact)."""
+    sync = make()
+    _map_frames_with_own_info(sync, [T0 + i * 100 * MS for i in range(4)])
+    t = T0 + S
+    sync.add_camera_info(t - 500 * MS, K, (240, 320))  # an earlier frame's, of another size
+    feed(sync, t, info=False, T=pose())
+    assert kinds(sync.poll(t, 0)) == [(Kind.RETRY, Reason.RETRIED)]  # not dropped_size_mismatch
+    sync.add_camera_info(t, K, HW)  # its own, late
+    assert ready(sync.poll(t, 10 * MS)).stamp_ns == t
+    # its own never comes: after pose_wait_s the newest is taken (here: of another size)
+    t2 = t + 100 * MS
+    sync.add_camera_info(t2 - 50 * MS, K, (240, 320))
+    feed(sync, t2, info=False, T=pose(), steady=20 * MS)
+    assert kinds(sync.poll(t2, 20 * MS)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert kinds(sync.poll(t2, 600 * MS)) == [(Kind.DROP, Reason.SIZE_MISMATCH)]
+
+
+def test_latched_or_sparse_camera_info_is_taken_at_once():
+    """One latched camera_info (or one per second): images never wait for their own."""
+    sync = make()
+    sync.add_camera_info(T0 - 10 * S, K, HW)
+    for i in range(6):
+        t = T0 + i * 100 * MS
+        feed(sync, t, info=False, T=pose())
+        assert ready(sync.poll(t, 0)).stamp_ns == t
+    sparse = make()
+    for i in range(12):
+        t = T0 + i * 100 * MS
+        feed(sparse, t, info=i % 10 == 0, T=pose())
+        assert ready(sparse.poll(t, 0)).stamp_ns == t
+
+
 def test_queue_bound_drops_the_oldest():
     sync = make(queue_size=2)
     assert feed(sync, T0, T=pose()) == [] and feed(sync, T0 + MS) == []

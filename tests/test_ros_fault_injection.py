@@ -165,7 +165,7 @@ class Mapper:
     def maps_good_frame(self, room, T_offset: np.ndarray | None = None) -> None:
         """A good frame (next one of the room, stamped now) is mapped: processed goes up by one."""
         before = self.n("frames_processed")
-        fr = room[self.frame_i % len(room)]
+        fr = room[_back_and_forth(self.frame_i, len(room))]
         self.frame_i += 1
         T = fr.T_world_cam.copy()
         if T_offset is not None:
@@ -235,6 +235,17 @@ class Mapper:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
         return float("nan")
+
+
+def _back_and_forth(i: int, n: int) -> int:
+    """Frame index ``i`` of a walk 0, 1, .., n-1, n-2, .., 0, 1, ..: consecutive frames stay
+    neighbours on the room's trajectory. Wrapping from the last frame to the first teleports the
+    camera (1.9 m in the fault-injection room) and the node's pose gate rightly drops that frame
+    as ``dropped_pose_jump`` when it comes sooner than (1.9 m - max_jump_m) / max_speed_m_s."""
+    if n < 2:
+        return 0
+    k = i % (2 * n - 2)
+    return k if k < n else 2 * n - 2 - k
 
 
 @pytest.fixture()
@@ -344,7 +355,7 @@ def test_hostile_inputs(mapper_factory, room, tmp_path):
     before = m.n("frames_processed")
     t0 = time.time_ns()
     for i in range(100):
-        m.publish(room[i % len(room)], stamp_ns=t0 + i * 10_000_000)
+        m.publish(room[_back_and_forth(i, len(room))], stamp_ns=t0 + i * 10_000_000)
         time.sleep(0.01)
     m.wait(lambda: m.n("frames_processed") > before, 60, "frames of the burst")
     m.settle(2.0)

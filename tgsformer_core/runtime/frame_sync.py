@@ -21,6 +21,10 @@ Outcomes, in the order they are checked for each pending image:
 3. ``skipped_rate``: within ``1 / max_rate_hz`` of the last mapped frame (policy, not a loss).
 4. camera_info (nearest within ``sync_slop_s``, else the newest) missing -> wait, then
    ``dropped_no_camera_info``; its size differs from the image -> ``dropped_size_mismatch``.
+   When the camera publishes one camera_info per image (most of the last images got one within
+   ``sync_slop_s``), an image whose own camera_info has not arrived yet waits for it (up to
+   ``pose_wait_s``) instead of taking the newest: image and camera_info are separate DDS topics,
+   their order of arrival is not guaranteed, and the newest may describe another size.
 5. depth (when needed) within ``sync_slop_s`` missing -> wait, then ``dropped_no_depth``; not
    the colour image's aspect ratio -> ``dropped_depth_aspect``.
 6. pose (interpolated, :class:`~tgsformer_core.runtime.pose_buffer.PoseBuffer`) not there yet
@@ -168,6 +172,10 @@ class FrameSyncConfig:
             raise InputError(f"max_buffer_bytes: expected an integer >= 1, got {self.max_buffer_bytes!r}")
 
 
+_INFO_HISTORY = 8
+"""How many recent image stamps judge whether camera_info comes once per image."""
+
+
 def _ns(seconds: float) -> int:
     return round(seconds * 1e9)
 
@@ -264,6 +272,10 @@ class FrameSync:
         self._images: BoundedQueue[_Pending] = BoundedQueue(config.queue_size, config.max_buffer_bytes)
         self._depths: BoundedQueue[_Depth] = BoundedQueue(config.side_buffer, config.max_buffer_bytes)
         self._infos: collections.deque[_Info] = collections.deque(maxlen=config.side_buffer)
+        # the last images' stamps -> whether a camera_info within sync_slop_s has been seen for
+        # each (at arrival or later): tells a per-image camera_info stream from a latched /
+        # sparse one (see _infos_per_image)
+        self._info_seen: collections.OrderedDict[int, bool] = collections.OrderedDict()
         self.poses = PoseBuffer(_ns(config.pose_buffer_s), _ns(config.pose_tolerance_s), interpolate=interpolate)
         self._last: _Mapped | None = None
         self.max_queue_seen = 0
@@ -292,6 +304,10 @@ class FrameSync:
         out = []
         with self._lock:
             item = _Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns), nbytes=int(nbytes))
+            self._info_seen[item.stamp_ns] = self._nearest(self._infos, item.stamp_ns) is not None
+            self._info_seen.move_to_end(item.stamp_ns)
+            while len(self._info_seen) > _INFO_HISTORY:
+                self._info_seen.popitem(last=False)
             for old in self._images.append(item, item.nbytes):
                 out.append(self._evict(old, int(steady_ns)))
             self.max_queue_seen = max(self.max_queue_seen, len(self._images))
@@ -331,6 +347,17 @@ class FrameSync:
     def add_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int]) -> None:
         with self._lock:
             self._infos.append(_Info(int(stamp_ns), np.asarray(K), (int(hw[0]), int(hw[1]))))
+            slop = _ns(self.config.sync_slop_s)
+            for image_stamp in self._info_seen:
+                if abs(image_stamp - int(stamp_ns)) <= slop:
+                    self._info_seen[image_stamp] = True
+
+    def _infos_per_image(self, stamp_ns: int) -> bool:
+        """Whether camera_info comes once per image: at least 3 of the other recent images, and
+        at least half of them, got one within ``sync_slop_s``. A latched or sparse camera_info
+        (or none matched yet) is not: then an image takes the newest at once."""
+        others = [seen for s, seen in self._info_seen.items() if s != stamp_ns]
+        return len(others) >= 3 and 2 * sum(others) >= len(others)
 
     def add_pose(self, stamp_ns: int, T_world_cam: np.ndarray) -> bool:
         """Buffer a pose; a stamp more than ``time_jump_back_s`` before the newest clears the
@@ -436,9 +463,13 @@ class FrameSync:
         if cfg.max_rate_hz > 0 and last is not None and 0 <= stamp - last.stamp_ns < int(1e9 / cfg.max_rate_hz):
             return Decision(Kind.SKIP, stamp, Reason.RATE, f"max_rate_hz={cfg.max_rate_hz}")
         missing: tuple[Reason, str] | None = None
-        info = self._nearest(self._infos, stamp) or (self._infos[-1] if self._infos else None)
+        info = self._nearest(self._infos, stamp)
+        if info is None and self._infos and (timed_out or not self._infos_per_image(stamp)):
+            info = self._infos[-1]
         depth = None
         if info is None:
+            # none received yet, or (a per-image stream) this image's own is still in flight:
+            # wait; once timed out the newest is taken above, so only "none at all" drops
             missing = (Reason.NO_CAMERA_INFO, "no camera_info received yet: images wait, then are dropped")
         elif info.hw != item.hw:
             return Decision(Kind.DROP, stamp, Reason.SIZE_MISMATCH, f"image is {item.hw[1]}x{item.hw[0]} but camera_info says {info.hw[1]}x{info.hw[0]}")
