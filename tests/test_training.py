@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tgsformer_core.training.run_log import read_csv
+from tgsformer_core.training.run_log import plot_curves, read_csv, running_mean
 from tgsformer_core.training.train import TrainConfig, lr_factor, train
 
 pytestmark = pytest.mark.slow
@@ -43,6 +43,22 @@ def test_lr_schedule_warmup_then_cosine():
     f = [lr_factor(s, 100, 10, 0.01) for s in range(100)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
     assert all(a >= b for a, b in zip(f[10:], f[11:])) and f[-1] == pytest.approx(0.01, abs=2e-3)
+
+
+def test_loss_plot_trend_line_is_the_running_mean_of_finite_values(tmp_path):
+    import math
+    import random
+
+    rng = random.Random(3)
+    ys = [math.nan if rng.random() < 0.2 else rng.uniform(1, 100) for _ in range(200)]
+    got = running_mean(ys, 7)
+    for i in range(len(ys)):
+        finite = [v for v in ys[: i + 1] if not math.isnan(v)][-7:]
+        assert (math.isnan(got[i]) and not finite) or abs(got[i] - sum(finite) / len(finite)) < 1e-9
+    csv = tmp_path / "loss.csv"
+    csv.write_text("step,total\n" + "".join(f"{i},{y}\n" for i, y in enumerate(ys)))
+    png = plot_curves(csv, tmp_path / "loss.png", title="t")
+    assert png.stat().st_size > 1000
 
 
 def test_resume_gives_the_same_next_loss(data, tmp_path):

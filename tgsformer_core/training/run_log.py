@@ -48,6 +48,18 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def running_mean(values: list[float], window: int) -> list[float]:
+    """Mean of the last ``window`` finite values at each position (fewer at the start; NaN
+    where there is none yet): the trend line of a noisy loss curve."""
+    out, kept = [], []
+    for v in values:
+        if not math.isnan(v):
+            kept.append(v)
+        tail = kept[-window:]
+        out.append(sum(tail) / len(tail) if tail else math.nan)
+    return out
+
+
 def plot_curves(csv_path: str | Path, png_path: str | Path, keys: list[str] | None = None, title: str = "") -> Path:
     """Plot every numeric column (or ``keys``) against ``step`` on a log y axis."""
     import matplotlib
@@ -70,7 +82,10 @@ def plot_curves(csv_path: str | Path, png_path: str | Path, keys: list[str] | No
                     ys.append(math.nan)
             if not any(y > 0 for y in ys if not math.isnan(y)):
                 continue  # a disabled term (all zero) has no place on a log axis
-            ax.plot(steps, ys, label=k, lw=2 if k == "total" else 1)
+            ax.plot(steps, ys, label=k, lw=2 if k == "total" else 1, alpha=0.5 if k == "total" else 1.0)
+            if k == "total" and len(ys) >= 20:
+                window = max(5, len(ys) // 20)
+                ax.plot(steps, running_mean(ys, window), color="black", lw=1.5, label=f"total, running mean of {window} points")
         ax.set_yscale("log")
         ax.legend(fontsize=7)
     ax.set_xlabel("step")
