@@ -170,16 +170,9 @@ def _map_frames_with_own_info(sync, stamps):
     """Frames whose camera_info comes with each image (as a camera driver publishes them)."""
     for t in stamps:
         feed(sync, t, T=pose(), steady=0)
-        assert ready(sync.poll(t, 0)).stamp_ns == t
-        sync.mapped(sync_frame_stub(t))
-
-
-def sync_frame_stub(t):
-    class _F:
-        stamp_ns = t
-        T_world_cam = pose()
-
-    return _F()
+        frame = ready(sync.poll(t, 0))
+        assert frame.stamp_ns == t
+        sync.mapped(frame)
 
 
 def test_per_image_camera_info_is_waited_for_when_it_arrives_after_the_image():
