@@ -3,9 +3,9 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-16,
-1 thread, runs/fresh_room5.py of the training worktree): shipped model local frustum IoU 32.5,
-embodied IoU 50.2 / mIoU 16.2; the previous checkpoint (50456b8) 25.2, 47.4 / 13.7, so every
-bound tells the two apart.
+1 thread, runs/fresh_room7.py of the training worktree): shipped model local frustum IoU 40.7,
+embodied IoU 54.0 / mIoU 21.3; the previous release's checkpoint (9d98537) 32.5, 50.2 / 16.2
+and the one before it (50456b8) 25.2, 47.4 / 13.7, so every bound tells the new one apart.
 """
 
 from __future__ import annotations
@@ -47,6 +47,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.30, local["fov"]  # measured 0.325 (previous model 0.252)
-    assert embodied["global"]["iou"] >= 0.48, embodied["global"]  # measured 0.502 (previous model 0.474)
-    assert embodied["global"]["miou"] >= 0.145, embodied["global"]  # measured 0.162 (previous model 0.137)
+    assert local["fov"]["iou"] >= 0.38, local["fov"]  # measured 0.407 (previous model 0.325)
+    assert embodied["global"]["iou"] >= 0.52, embodied["global"]  # measured 0.540 (previous model 0.502)
+    assert embodied["global"]["miou"] >= 0.19, embodied["global"]  # measured 0.213 (previous model 0.162)
