@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import deque
 from pathlib import Path
 
 
@@ -51,11 +52,10 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
 def running_mean(values: list[float], window: int) -> list[float]:
     """Mean of the last ``window`` finite values at each position (fewer at the start; NaN
     where there is none yet): the trend line of a noisy loss curve."""
-    out, kept = [], []
+    out, tail = [], deque(maxlen=window)
     for v in values:
         if not math.isnan(v):
-            kept.append(v)
-        tail = kept[-window:]
+            tail.append(v)
         out.append(sum(tail) / len(tail) if tail else math.nan)
     return out
 
