@@ -3,11 +3,12 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-17,
-1 thread, runs/fresh_room8.py of the training worktree): shipped model local frustum IoU 42.6,
-embodied IoU 53.9 / mIoU 23.1; the previous release's checkpoint (e6e3367) 40.7, 54.0 / 21.3
-and the one before it (9d98537) 32.5, 50.2 / 16.2. The local IoU and embodied mIoU bounds tell
-the new one apart from both; the embodied IoU bound (the new model is 0.1 behind the previous
-one there) only from the older one.
+1 thread, runs/fresh_room9b.py of the training worktree): shipped model local frustum IoU 43.3,
+embodied IoU 52.8 / mIoU 21.5; the previous release's checkpoint (d68df51) 42.6, 53.9 / 23.1,
+e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. On this one room the previous
+release maps better on the embodied protocol (on the 10-room unseen split the two are within
+0.5 IoU / 0.1 mIoU), so these bounds tell the shipped model apart from 9d98537's and from a broken
+or mis-aligned checkpoint, not from the previous release.
 """
 
 from __future__ import annotations
@@ -49,6 +50,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.415, local["fov"]  # measured 0.426 (previous model 0.407)
-    assert embodied["global"]["iou"] >= 0.52, embodied["global"]  # measured 0.539 (previous model 0.540, the one before 0.502)
-    assert embodied["global"]["miou"] >= 0.22, embodied["global"]  # measured 0.231 (previous model 0.213)
+    assert local["fov"]["iou"] >= 0.42, local["fov"]  # measured 0.433 (previous model 0.426, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.515, embodied["global"]  # measured 0.528 (previous model 0.539, 9d98537's 0.502)
+    assert embodied["global"]["miou"] >= 0.205, embodied["global"]  # measured 0.215 (previous model 0.231, 9d98537's 0.162)
