@@ -6,6 +6,13 @@ model, default parameters) in its own process, plays the inputs through rclpy an
 and ``/mapper/occupancy`` with :class:`bags.record.BagRecorder`. ``python -m bags.golden check``
 (and the test suite) replays only the inputs through a fresh node and compares what it publishes
 with the recorded outputs, voxel by voxel.
+
+Exact on the machine that recorded; elsewhere a mismatch passes only when float rounding at a
+threshold explains it *exactly* (``bags/golden_numerics.py``): the inputs replayed offline with at
+most a few internal voxel-key decisions that lie within float rounding of their face flipped must
+reproduce every recorded voxel but those whose top-2 class probabilities are within rounding of
+each other (bounded per frame). The flips used are printed. ``record`` also writes
+``numerics.json`` (the recording CPU, its near-threshold decisions and voxels).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -143,7 +151,12 @@ def recorded_outputs(bag: Path) -> dict[int, dict[str, np.ndarray]]:
 
 
 def voxel_set(cloud: dict[str, np.ndarray], voxel_m: float = 0.08) -> set[tuple[int, int, int, int]]:
-    keys = np.floor(cloud["xyz"] / voxel_m + 0.5).astype(np.int64)
+    """``{(kx, ky, kz, label)}`` of an occupancy cloud. Voxel centres lie half a voxel from the
+    faces of the 0.08 m grid, so ``floor(xyz / voxel_m)`` is half a voxel from rounding either way
+    (``floor(xyz / voxel_m + 0.5)`` in float32, the old key, sat within 5e-6 of an integer)."""
+    from bags.golden_numerics import voxel_key
+
+    keys = voxel_key(cloud["xyz"], voxel_m)
     return {(int(a), int(b), int(c), int(lab)) for (a, b, c), lab in zip(keys.tolist(), cloud["label"].tolist(), strict=True)}
 
 
@@ -159,6 +172,15 @@ def compare(recorded: dict[int, dict], replayed: dict[int, dict]) -> list[str]:
     return problems
 
 
+def shipped_weights_sha256() -> str:
+    """sha256 of the shipped tiny model's weights (the model the golden outputs come from)."""
+    import hashlib
+
+    from tgsformer_core.models.checkpoint import shipped_checkpoint
+
+    return hashlib.sha256((shipped_checkpoint("tiny") / "model.safetensors").read_bytes()).hexdigest()
+
+
 def record_golden(out: Path = GOLDEN_DIR, frames: int = 4, seed: int = 11) -> Path:
     """Regenerate the golden bag (deliberately: it changes what CI expects)."""
     from bags.convert import convert_sequence
@@ -171,19 +193,63 @@ def record_golden(out: Path = GOLDEN_DIR, frames: int = 4, seed: int = 11) -> Pa
         convert_sequence(pkl, tmp / "inputs", fps=2.0, progress=False)
         rec = tmp / "golden"
         replay_through_node(tmp / "inputs", frames, tmp, record_to=rec)
+        from bags.golden_numerics import input_frames, load_pipeline, write_sidecar
+
+        write_sidecar(rec, load_pipeline(), input_frames(rec), shipped_weights_sha256())
         if out.exists():
             shutil.rmtree(out)
         shutil.copytree(rec, out)
     return out
 
 
-def check_golden(bag: Path = GOLDEN_DIR) -> list[str]:
+@dataclass
+class GoldenResult:
+    """Outcome of :func:`check_golden_detailed`."""
+
+    exact: bool
+    """The node reproduced every recorded voxel."""
+    problems: list[str]
+    """Empty when the check passes."""
+    explanation: object | None = None
+    """``bags.golden_numerics.Explanation`` when the replay was not exact."""
+
+    def report(self) -> str:
+        if self.exact:
+            return "golden outputs reproduced exactly"
+        head = "golden outputs differ only by float rounding at thresholds:" if not self.problems else "golden check FAILED:"
+        body = self.explanation.summary() if self.explanation is not None else ""
+        return "\n".join([head, *self.problems, body]).rstrip()
+
+
+def check_golden_detailed(bag: Path = GOLDEN_DIR, checkpoint: str | None = None) -> GoldenResult:
+    """Replay ``bag``'s inputs through a fresh node; judge any difference (module docstring)."""
+    from bags import golden_numerics as gn
+
     recorded = recorded_outputs(bag)
     if not recorded:
-        return [f"{bag}: no recorded {OUTPUT_TOPIC} messages"]
+        return GoldenResult(False, [f"{bag}: no recorded {OUTPUT_TOPIC} messages"])
     with tempfile.TemporaryDirectory() as tmp:
         replayed = replay_through_node(bag, len(recorded), Path(tmp))
-    return compare(recorded, replayed)
+    diffs = compare(recorded, replayed)
+    if not diffs:
+        return GoldenResult(True, [])
+    frames = gn.input_frames(bag)
+    pipeline = gn.load_pipeline(checkpoint)
+    # the offline replay stands in for the node only where it computes what the node did here
+    mine = gn.replay_offline(pipeline, frames)
+    node_sets = {s: voxel_set(c) for s, c in replayed.items()}
+    if mine.voxels != node_sets:
+        return GoldenResult(False, [*diffs, "the offline replay differs from the node's on this machine: not a float-rounding question"])
+    expl = gn.explain(recorded, frames, pipeline, gn.recorded_margins_from(gn.read_sidecar(bag)))
+    return GoldenResult(False, [] if expl.explained else diffs[:0] + expl.problems, expl)
+
+
+def check_golden(bag: Path = GOLDEN_DIR) -> list[str]:
+    """Problems of :func:`check_golden_detailed` (empty: passed); what was tolerated is printed."""
+    result = check_golden_detailed(bag)
+    if not result.exact:
+        print(result.report())
+    return result.problems
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,9 +261,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.action == "record":
         print(f"recorded {record_golden(Path(args.bag))}")
         return 0
-    problems = check_golden(Path(args.bag))
-    print("\n".join(problems) if problems else "golden outputs reproduced exactly")
-    return 1 if problems else 0
+    result = check_golden_detailed(Path(args.bag))
+    print(result.report())
+    return 1 if result.problems else 0
 
 
 if __name__ == "__main__":

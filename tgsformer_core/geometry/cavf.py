@@ -21,6 +21,7 @@ from torch import Tensor, nn
 
 from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, normalize_quat
+from tgsformer_core.geometry.voxel_decisions import active_probe
 
 KEY_BITS = 21
 """Bits per axis of a packed voxel key; keys must lie in ``[-2**20, 2**20)`` per axis."""
@@ -30,13 +31,20 @@ _KEY_MASK = (1 << KEY_BITS) - 1
 
 
 def voxel_keys(
-    means: Tensor,  # [N, 3] world metres
+    means: Tensor,  # [N, 3] metres (world, or the camera frame for the GSE's sparse voxels)
     voxel_size_m: float,
     origin_m: Sequence[float] = (0.0, 0.0, 0.0),
+    site: str = "cavf",
 ) -> Tensor:
-    """``[N, 3] int64`` world-anchored voxel keys ``floor((means - origin) / voxel_size_m)``."""
+    """``[N, 3] int64`` voxel keys ``floor((means - origin) / voxel_size_m)``.
+
+    ``site`` names the caller for an active :class:`~tgsformer_core.geometry.voxel_decisions.DecisionProbe`
+    (the golden check's record of decisions within float rounding of a voxel face)."""
     origin = torch.as_tensor(origin_m, dtype=means.dtype, device=means.device)
-    return torch.floor((means.detach() - origin) / voxel_size_m).to(torch.int64)
+    rel = means.detach() - origin
+    keys = torch.floor(rel / voxel_size_m).to(torch.int64)
+    probe = active_probe()
+    return keys if probe is None else probe.observe(rel, voxel_size_m, keys, site)
 
 
 def keys_in_packing_range(keys: Tensor) -> bool:

@@ -352,7 +352,7 @@ class GaussianMemory:
         if gs.feature_dim != self.feature_dim:
             raise InputError(f"{name}.features: expected feature_dim {self.feature_dim} (memory), got {gs.feature_dim}")
         gs = gs.detach().to(device=self.device, dtype=self.dtype)
-        keys = voxel_keys(gs.means, self.voxel_size_m)
+        keys = voxel_keys(gs.means, self.voxel_size_m, site="memory")
         if not keys_in_packing_range(keys):
             far = float(gs.means.abs().max())
             raise InputError(f"{name}.means: expected within ~{(1 << 20) * self.voxel_size_m:.0f} m of the origin, got |x| up to {far:.0f} m")
@@ -513,7 +513,7 @@ class GaussianMemory:
             conf = primitive_confidence(group.sem_logits, group.opacities, self.confidence_p, self.confidence_h_max)
             merged, _ = voxel_fusion(group, conf, self.voxel_size_m, self.temperature)
             gs = GaussianSet.cat([gs[~need], merged])
-            packed = pack_keys(voxel_keys(gs.means, self.voxel_size_m))
+            packed = pack_keys(voxel_keys(gs.means, self.voxel_size_m, site="memory"))
         self._write(gs, packed)
         self._epoch = (self._epoch + 1) % _EPOCH_MOD
         changes, self._last_update = self._last_update, None

@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
 from tgsformer_core.errors import InputError
-from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys
+from tgsformer_core.geometry.cavf import keys_in_packing_range, pack_keys, unpack_keys, voxel_keys
 from tgsformer_core.geometry.gaussians import (
     GaussianSet,
     quat_multiply,
@@ -157,7 +157,7 @@ class SparseSelfEncoding(nn.Module):
         means_cam: Tensor,  # [N, 3] camera-frame means, metres
     ) -> Tensor:  # [N, E]
         N, E = x.shape
-        keys = torch.floor(means_cam.detach() / self.voxel_m).to(torch.int64)
+        keys = voxel_keys(means_cam, self.voxel_m, site="gse_sparse")  # floor(means_cam / voxel_m)
         if keys_in_packing_range(keys):  # one int64 per key: a fast 1-D unique
             packed, inv = torch.unique(pack_keys(keys), return_inverse=True)
             uniq = unpack_keys(packed)
