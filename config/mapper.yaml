@@ -8,7 +8,7 @@ mapper:
     checkpoint: ''
     # torch device for the model (cpu, cuda, cuda:1)  (read-only: restart to change)
     device: cpu
-    # torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)  (range [0, 256]; read-only: restart to change)
+    # torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, docs/benchmarks.md)  (range [0, 256]; read-only: restart to change)
     threads: 0
     # frame of every output and of the input poses  (read-only: restart to change)
     map_frame: map

@@ -33,7 +33,11 @@ def _p(default: Any, help: str, check: Callable[[Any], str | None] | None = None
 
 
 def _choice(options: tuple[str, ...]) -> Callable[[Any], str | None]:
-    return lambda v: None if v in options else f"must be one of {', '.join(options)}"
+    def check(v: Any) -> str | None:
+        return None if v in options else f"must be one of {', '.join(options)}"
+
+    check.options = options  # read by docs/gen_node_reference.py (the reference lists the choices)
+    return check
 
 
 DAY_S = 86_400.0
@@ -79,7 +83,7 @@ class MapperConfig:
     preset: str = _p("tiny", "model preset used when no checkpoint is given (tiny | paper)", _choice(("tiny", "paper")), True)
     checkpoint: str = _p("", "model checkpoint folder or .safetensors; empty = the tiny model shipped in the package", None, True)
     device: str = _p("cpu", "torch device for the model (cpu, cuda, cuda:1)", None, True)
-    threads: int = _p(0, "torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, README Benchmarks)", None, True, (0, 256))
+    threads: int = _p(0, "torch / OpenMP CPU threads of the worker; 0 = OMP_NUM_THREADS, else 1 (fastest beside a busy process, docs/benchmarks.md)", None, True, (0, 256))
     map_frame: str = _p("map", "frame of every output and of the input poses", None, True)
     pose_type: str = _p("PoseStamped", "message type on the pose topic", _choice(POSE_TYPES), True)
     sensor_qos: str = _p("sensor_data", "QoS of the input subscriptions: sensor_data (best effort, depth 5) or reliable", _choice(QOS_CHOICES), True)
