@@ -336,9 +336,9 @@ def render(root: Path = ROOT, fields: list[dataclasses.Field] | None = None, sou
     return "\n".join(out)
 
 
-def check(page: Path = PAGE, root: Path = ROOT) -> str | None:
+def check(page: Path = PAGE, root: Path = ROOT, fields: list[dataclasses.Field] | None = None) -> str | None:
     """Why ``page`` differs from what the code generates now (None when it is current)."""
-    want = render(root)
+    want = render(root, fields)
     have = page.read_text() if page.exists() else ""
     if have == want:
         return None
