@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 VERSIONS = ("3.10", "3.11", "3.12", "3.13")
 TORCH_CUDA_ONLY = re.compile(r"^(nvidia-.*|triton|cuda-.*)$")
 # PyPI's ROS wheels are built for x86_64 only (ros-rclpy 7.1.6: manylinux_2_28_x86_64, cp310-cp314);
-# on aarch64 ROS comes from a system install (the colcon path in the README).
+# on aarch64 ROS comes from a system install (the colcon path in docs/install.md).
 ROS_WHEEL = re.compile(r"^ros-.*$")
 ROS_MARKER = 'platform_machine == "x86_64"'
 HEADER = """\

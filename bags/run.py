@@ -78,7 +78,7 @@ class RunReport:
         out = {
             "frames": self.frames,
             "skipped": self.skipped,
-            # the 0.1 names of the same counts, for scripts written against them (README: deprecated)
+            # the 0.1 names of the same counts, for scripts written against them (docs/robot_guide.md: deprecated)
             "skipped_legacy": {old: self.skipped[new] for new, old in LEGACY_SKIP_NAMES.items() if new in self.skipped},
             "step_ms_p50": round(float(np.percentile(ms, 50)), 1),
             "step_ms_p95": round(float(np.percentile(ms, 95)), 1),
@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a Rerun file of the run")
     p.add_argument("--save-map", default=None, metavar="FILE.safetensors", help="write the final Gaussian memory")
     p.add_argument("--json", default=None, help="write the summary as JSON here")
-    p.add_argument("--threads", type=int, default=0, help="torch / OpenMP threads (0 = OMP_NUM_THREADS, else 1: fastest beside a busy process; see README)")
+    p.add_argument("--threads", type=int, default=0, help="torch / OpenMP threads (0 = OMP_NUM_THREADS, else 1: fastest beside a busy process; see docs/benchmarks.md)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     return p
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import FancyArrowPatch, FancyBboxPatch  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
 OUT = Path(__file__).resolve().with_name("architecture.png")
 
@@ -64,7 +64,15 @@ def draw(path: Path = OUT) -> Path:
     ax.add_patch(FancyBboxPatch((1.75, 4.45), 9.45, 1.95, boxstyle="round,pad=0.02", fc="#f4f8fc", ec="#9bb7d4", lw=1, ls="--"))
     ax.text(1.9, 6.25, "tgsformer_ros: the mapper node (rclpy) + msg_conversions", fontsize=9, weight="bold", color="#2d5a88", va="top")
     ax.add_patch(FancyBboxPatch((1.75, 0.25), 9.45, 3.95, boxstyle="round,pad=0.02", fc="#f6fbf4", ec="#9cc593", lw=1, ls="--"))
-    ax.text(1.9, 4.05, "tgsformer_core: ROS-free (PyTorch + C kernels); also run by `tgsformer run` and evaluation", fontsize=9, weight="bold", color="#3d7a34", va="top")
+    ax.text(
+        1.9,
+        4.05,
+        "tgsformer_core: ROS-free (PyTorch + C kernels); also run by `tgsformer run` and evaluation",
+        fontsize=9,
+        weight="bold",
+        color="#3d7a34",
+        va="top",
+    )
 
     # inputs
     ins = [
@@ -98,7 +106,9 @@ def draw(path: Path = OUT) -> Path:
     arrow(ax, bottom(wk), top(enc), rad=0.12)
     ax.text(5.0, 3.45, "one synced frame: RGB, depth, K, T_map_cam", fontsize=7, color="#333333", ha="center")
 
-    mem = box(ax, 4.9, 0.55, 3.3, 1.0, "Gaussian memory (persistent)\nhash-indexed, one primitive per 0.12 m voxel;\nfar regions spilled to disk past a cap", MEM, 7.5)
+    mem = box(
+        ax, 4.9, 0.55, 3.3, 1.0, "Gaussian memory (persistent)\nhash-indexed, one primitive per 0.12 m voxel;\nfar regions spilled to disk past a cap", MEM, 7.5
+    )
     spl = box(ax, 8.6, 0.55, 2.4, 1.0, "Gaussian-to-voxel splatting\nlocal grid per frame;\nblock-sparse global map", CORE, 7.5)
     arrow(ax, (mem[0] + 2.6, mem[1] + mem[3]), (dte[0] + 0.4, dte[1]), "query_fov", dy=0.0)
     arrow(ax, (cavf[0] + 0.5, cavf[1]), (mem[0] + mem[2], mem[1] + 0.75), rad=-0.2)

@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from _docs_check import command_problems, github_slug, link_problems
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +37,16 @@ def tree(tmp_path: Path) -> Path:
     Makefile, the launch file and the node's sources."""
     shutil.copy(ROOT / "README.md", tmp_path / "README.md")
     shutil.copytree(ROOT / "docs", tmp_path / "docs", ignore=shutil.ignore_patterns("__pycache__"))
-    for rel in ("Makefile", "package.xml", "setup.py", "tgsformer_ros/cli.py", "tgsformer_ros/params.py", "config/fastdds_large_data.xml", *gen.NODE_SOURCES, gen.LAUNCH_FILE):
+    for rel in (
+        "Makefile",
+        "package.xml",
+        "setup.py",
+        "tgsformer_ros/cli.py",
+        "tgsformer_ros/params.py",
+        "config/fastdds_large_data.xml",
+        *gen.NODE_SOURCES,
+        gen.LAUNCH_FILE,
+    ):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / rel, tmp_path / rel)
     return tmp_path
@@ -139,7 +147,7 @@ def test_node_reference_covers_every_parameter_topic_and_service():
     page = (ROOT / "docs" / "node_reference.md").read_text()
     for f in MapperConfig.fields_meta():
         assert f"| `{f.name}` |" in page, f.name
-    for kind, name in gen.INTERFACE_DOCS:
+    for _kind, name in gen.INTERFACE_DOCS:
         assert f"`{name}`" in page, name
 
 
@@ -154,7 +162,9 @@ def test_stale_node_reference_is_reported_with_the_command(tree: Path):
 def test_a_new_parameter_makes_the_page_stale():
     from tgsformer_ros.params import MapperConfig, _p
 
-    extra = dataclasses.make_dataclass("Extra", [("brand_new_param_s", float, _p(1.0, "a parameter added without regenerating the page", None, False, (0.0, 2.0)))])
+    extra = dataclasses.make_dataclass(
+        "Extra", [("brand_new_param_s", float, _p(1.0, "a parameter added without regenerating the page", None, False, (0.0, 2.0)))]
+    )
     fields = [*MapperConfig.fields_meta(), *dataclasses.fields(extra)]
     assert "`brand_new_param_s`" in gen.render(fields=fields)
     problem = gen.check(fields=fields)

@@ -341,7 +341,7 @@ class MapperNode(Node):
         events = SubscriptionEventCallbacks(
             message_lost=lambda info, n=(count_as or name): self._warn(
                 f"lost_{n}",
-                f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in the README)",
+                f"DDS lost {info.total_count_change} {n} message(s) before the node got them (best effort; see the Fast DDS profile and net.core.rmem_max in docs/robot_guide.md)",
             )
         )
         try:

@@ -2,7 +2,7 @@
 
 The node, ``tgsformer run`` and the demo call :func:`prepare_openmp` before anything imports
 torch and :func:`configure_threads` once before the first frame. Why (measured with
-``benchmarks/bench_step_vs_baseline.py`` on a 2-core VM, README "Benchmarks"): a mapping step is
+``benchmarks/bench_step_vs_baseline.py`` on a 2-core VM, docs/benchmarks.md): a mapping step is
 hundreds of small ATen ops, each a parallel region; with 2 OpenMP threads on 2 cores, one busy
 process beside the mapper (a robot's drivers, SLAM, a planner) stalls every region's barrier on
 the thread that lost its core, and libgomp's default active waiting spins the other thread
@@ -23,7 +23,7 @@ from tgsformer_core.errors import InputError
 
 DEFAULT_THREADS = 1
 """Threads used when neither a ``threads`` setting nor ``OMP_NUM_THREADS`` asks otherwise: the
-fastest setting with one busy process beside the mapper on a 2-core machine (README, Benchmarks)."""
+fastest setting with one busy process beside the mapper on a 2-core machine (docs/benchmarks.md)."""
 
 DEFAULT_WAIT_POLICY = "PASSIVE"
 """``OMP_WAIT_POLICY`` set by :func:`prepare_openmp` unless the environment already has one."""
