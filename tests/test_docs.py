@@ -171,27 +171,31 @@ def test_a_new_parameter_makes_the_page_stale():
     assert problem and gen.COMMAND in problem and "brand_new_param_s" in problem
 
 
-def test_a_new_topic_without_a_description_is_refused(tree: Path):
-    _edit(
-        tree / "tgsformer_ros" / "mapper.py",
-        '        self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)\n',
-        '        self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)\n        self.pub_objects = self.create_publisher(MarkerArray, "~/objects", LATCHED)\n',
-    )
-    with pytest.raises(gen.ReferenceError, match=r"INTERFACE_DOCS.*pub '~/objects' \(tgsformer_ros/mapper.py:\d+\)"):
-        gen.render(tree)
+MAP_PUB = '        self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)\n'
 
 
-def test_a_removed_topic_is_refused(tree: Path):
-    _edit(tree / "tgsformer_ros" / "mapper.py", '        self.create_service(Trigger, "~/reset", self._on_reset)\n', "")
-    with pytest.raises(gen.ReferenceError, match=r"no longer creates: srv '~/reset'"):
-        gen.render(tree)
-
-
-def test_a_parameter_declared_outside_params_py_is_refused(tree: Path):
-    _edit(
-        tree / "tgsformer_ros" / "mapper.py",
-        "        cfg = MapperConfig(**{",
-        '        self.declare_parameter("sneaky", 1)\n        cfg = MapperConfig(**{',
-    )
-    with pytest.raises(gen.ReferenceError, match=r"declares a parameter \('sneaky'\) outside MapperConfig"):
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        pytest.param(  # a topic in the code without its row in INTERFACE_DOCS
+            MAP_PUB,
+            MAP_PUB + '        self.pub_objects = self.create_publisher(MarkerArray, "~/objects", LATCHED)\n',
+            r"INTERFACE_DOCS.*pub '~/objects' \(tgsformer_ros/mapper.py:\d+\)",
+            id="new-topic",
+        ),
+        pytest.param(  # a row in INTERFACE_DOCS whose service the node no longer creates
+            '        self.create_service(Trigger, "~/reset", self._on_reset)\n', "", r"no longer creates: srv '~/reset'", id="removed-service"
+        ),
+        pytest.param(  # a parameter declared past params.py
+            "        cfg = MapperConfig(**{",
+            '        self.declare_parameter("sneaky", 1)\n        cfg = MapperConfig(**{',
+            r"declares a parameter \('sneaky'\) outside MapperConfig",
+            id="stray-declare",
+        ),
+    ],
+)
+def test_the_generator_refuses_code_it_cannot_describe(tree: Path, old: str, new: str, message: str):
+    assert gen.render(tree) == gen.render()
+    _edit(tree / "tgsformer_ros" / "mapper.py", old, new)
+    with pytest.raises(gen.ReferenceError, match=message):
         gen.render(tree)
