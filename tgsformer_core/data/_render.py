@@ -269,6 +269,25 @@ def _shade(room: Room, t, box_id, normal, point, label, shell_face, D, rects, rn
         direct += np.float32(g) * lam / (1.0 + 0.08 * dist2)
     irradiance = room.ambient + (1 - room.ambient) * direct
     rgb = albedo * irradiance[..., None] * np.asarray(room.tint, dtype=np.float32)
+    ks = np.zeros((H, W), dtype=np.float32)
+    shin = np.ones((H, W), dtype=np.float32)
+    for b, (v0, v1, u0, u1) in rects.items():
+        if bx.specular[b] > 0:
+            m = box_id[v0:v1, u0:u1] == b
+            ks[v0:v1, u0:u1][m] = bx.specular[b]
+            shin[v0:v1, u0:u1][m] = bx.shininess[b]
+    if ks.any():  # Blinn-Phong highlights of glossy boxes (world v3; v2 boxes are matte)
+        sm = ks > 0
+        n_s, p_s = normal[sm], point[sm]
+        to_cam = -D[sm] / np.linalg.norm(D[sm], axis=-1, keepdims=True)
+        spec = np.zeros(n_s.shape[0], dtype=np.float32)
+        for lp, g in zip(lights, gains):
+            tl = lp[None, :].astype(np.float32) - p_s
+            d2 = (tl**2).sum(-1)
+            h = tl / np.sqrt(np.maximum(d2, 1e-6))[:, None] + to_cam
+            h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-6)
+            spec += np.float32(g) * np.clip((n_s * h).sum(-1), 0.0, 1.0) ** shin[sm] / (1.0 + 0.08 * d2)
+        rgb[sm] += (ks[sm] * spec)[:, None] * np.asarray(room.tint, dtype=np.float32)
     # auto-exposure towards a mid-grey mean, imperfect (the room's bias and a per-frame jitter)
     mean = float(rgb.mean()) + 1e-3
     gain = np.clip((0.45 / mean) ** 0.7, 0.5, 2.5) * room.exposure * float(np.exp(rng.normal(0.0, 0.08)))
@@ -277,7 +296,7 @@ def _shade(room: Room, t, box_id, normal, point, label, shell_face, D, rects, rn
     r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
     rgb = rgb * (1.0 - 0.18 * r2 / 2.0)[..., None].astype(np.float32)  # vignetting
 
-    win = label == WINDOW
+    win = (label == WINDOW) & (box_id < 0)  # glass: the shell's panes (v3 window frames are boxes)
     if win.any():
         z = point[win][:, 2]
         sky = room.sky_color[None, :] * (0.9 + 0.25 * (z[:, None] - z.min()) / max(float(np.ptp(z)), 1e-3))
@@ -299,9 +318,11 @@ def ir_shadow_mask(z_m: np.ndarray, fx_px: float, baseline_m: float, max_shift_p
     return out
 
 
-def _depth_artifacts(t, normal, D, label, model: DepthModel, rng: np.random.Generator, fx_px: float | None = None) -> np.ndarray:
+def _depth_artifacts(
+    t, normal, D, label, model: DepthModel, rng: np.random.Generator, fx_px: float | None = None, glass: np.ndarray | None = None
+) -> np.ndarray:
     z = t.astype(np.float32).copy()
-    keep = np.isfinite(z) & (label != WINDOW)
+    keep = np.isfinite(z) & ~(label == WINDOW if glass is None else glass)
     ray = D / np.linalg.norm(D, axis=-1, keepdims=True)
     cos = np.abs((normal * ray).sum(-1))
     p_graze = np.clip((model.grazing_cos - cos) / (0.75 * model.grazing_cos), 0.0, 1.0)
@@ -338,6 +359,7 @@ def render_frame(
     bufs = cast(room, T_world_cam, K, image_hw)
     t, box_id, normal, point, label, shell_face, D, rects = bufs
     rgb = _shade(room, *bufs, rng=rng)
-    depth = _depth_artifacts(t, normal, D, label, depth_model or DepthModel(), rng, fx_px=float(K[0, 0]))
+    glass = (label == WINDOW) & (box_id < 0)
+    depth = _depth_artifacts(t, normal, D, label, depth_model or DepthModel(), rng, fx_px=float(K[0, 0]), glass=glass)
     clean = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
     return RenderOutput(rgb=rgb, depth_m=depth, depth_clean_m=clean, label=label)

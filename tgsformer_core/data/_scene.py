@@ -65,6 +65,10 @@ class BoxSet:
         pattern: ``[B] int`` one of ``PATTERN_*``.
         pattern_scale: ``[B]`` pattern period, metres.
         phase: ``[B, 2]`` random pattern phases.
+        specular: ``[B]`` strength of a Blinn-Phong highlight (0: matte, the v2 world).
+        shininess: ``[B]`` Blinn-Phong exponent of that highlight.
+        instance: ``[B] int`` style group: parts drawn with one appearance (one piece of
+            furniture, or a matching set such as the chairs of a dining table) share it.
     """
 
     center: np.ndarray
@@ -76,16 +80,28 @@ class BoxSet:
     pattern: np.ndarray
     pattern_scale: np.ndarray
     phase: np.ndarray
+    specular: np.ndarray | None = None
+    shininess: np.ndarray | None = None
+    instance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = int(self.center.shape[0])
+        if self.specular is None:
+            self.specular = np.zeros(n)
+        if self.shininess is None:
+            self.shininess = np.full(n, 16.0)
+        if self.instance is None:
+            self.instance = np.arange(n, dtype=np.int64)
 
     def __len__(self) -> int:
         return int(self.center.shape[0])
 
     @staticmethod
     def from_list(items: list[dict]) -> BoxSet:
-        def col(key, shape, dtype=np.float64):
+        def col(key, shape, dtype=np.float64, default=None):
             if not items:
                 return np.zeros((0,) + shape, dtype=dtype)
-            return np.array([it[key] for it in items], dtype=dtype).reshape((len(items),) + shape)
+            return np.array([it.get(key, default) if default is not None else it[key] for it in items], dtype=dtype).reshape((len(items),) + shape)
 
         return BoxSet(
             center=col("center", (3,)),
@@ -97,6 +113,9 @@ class BoxSet:
             pattern=col("pattern", (), np.int64),
             pattern_scale=col("pattern_scale", ()),
             phase=col("phase", (2,)),
+            specular=col("specular", (), default=0.0),
+            shininess=col("shininess", (), default=16.0),
+            instance=col("instance", (), np.int64, default=-1) if items and all("instance" in it for it in items) else None,
         )
 
     def corners(self, b: int) -> np.ndarray:
@@ -198,6 +217,32 @@ _CLASS_BASE_COLORS: dict[int, list[tuple[float, float, float]]] = {
     FURNITURE: [(0.6, 0.45, 0.3), (0.92, 0.92, 0.9), (0.4, 0.28, 0.18), (0.5, 0.55, 0.6)],
     OBJECTS: [(0.8, 0.2, 0.2), (0.2, 0.6, 0.3), (0.2, 0.3, 0.8), (0.9, 0.75, 0.2), (0.6, 0.6, 0.6), (0.95, 0.95, 0.95)],
 }
+
+
+_FLOOR_BASE_COLORS: list[tuple[float, float, float]] = [
+    (0.55, 0.38, 0.22),
+    (0.7, 0.55, 0.38),
+    (0.45, 0.3, 0.18),
+    (0.6, 0.6, 0.58),
+    (0.35, 0.35, 0.38),
+    (0.85, 0.85, 0.82),
+]
+_WALL_BASE_COLORS: list[tuple[float, float, float]] = [
+    (0.9, 0.9, 0.87),
+    (0.85, 0.82, 0.75),
+    (0.75, 0.82, 0.85),
+    (0.88, 0.8, 0.8),
+    (0.8, 0.85, 0.78),
+    (0.6, 0.62, 0.65),
+    (0.95, 0.93, 0.85),
+]
+
+ROOM_VARIANTS: tuple[str, ...] = ("v2", "v3")
+"""Geometry of :func:`build_room`: ``v2`` the shipped model's world (one box silhouette per
+template, free furniture at right angles, one-voxel window panes); ``v3`` adds shape variants
+within every class (:mod:`._furniture_v3`), any yaw for free-standing furniture, clutter on
+beds and sofas, thick window frames, and repaints most instances independently of their class
+(:func:`._appearance.repaint_independent`)."""
 
 
 def _jitter_color(rng: np.random.Generator, base) -> np.ndarray:
@@ -449,6 +494,8 @@ class _Placer:
         self.rects: list[tuple[float, float, float, float]] = []
         self.items: list[dict] = []
         self.support: list[tuple[float, float, float, float, float]] = []
+        self.any_yaw = False
+        """Free-standing furniture at any yaw (v3) instead of right angles plus a little noise."""
 
     def _fits(self, rect, ignore: int = -1, clearance: float = 0.05) -> bool:
         x0, y0, x1, y1 = rect
@@ -511,7 +558,10 @@ class _Placer:
             if self.hi[0] - self.lo[0] < 2 * r or self.hi[1] - self.lo[1] < 2 * r:
                 return
             anchor = np.array([self.rng.uniform(self.lo[0] + r, self.hi[0] - r), self.rng.uniform(self.lo[1] + r, self.hi[1] - r)])
-            yaw = float(self.rng.integers(4)) * np.pi / 2 + self.rng.normal(0, 0.12)
+            if self.any_yaw and self.rng.random() < 0.6:
+                yaw = float(self.rng.uniform(0, 2 * np.pi))
+            else:
+                yaw = float(self.rng.integers(4)) * np.pi / 2 + self.rng.normal(0, 0.12)
             yield anchor, yaw, (-W / 2, -D / 2, W / 2, D / 2)
 
     def place(self, parts, W, D, where: str, top_z: float | None = None) -> tuple | None:
@@ -526,7 +576,7 @@ class _Placer:
         return None
 
 
-def _place_chairs_around(placer: _Placer, rng, table_anchor, table_yaw, W, D, n: int) -> None:
+def _place_chairs_around(placer: _Placer, rng, table_anchor, table_yaw, W, D, n: int, chair=_chair) -> None:
     style = _class_style(rng, CHAIR)
     slots = [(x, -1) for x in np.linspace(-W / 2 + 0.3, W / 2 - 0.3, max(1, int(W // 0.6)))]
     slots += [(x, 1) for x in np.linspace(-W / 2 + 0.3, W / 2 - 0.3, max(1, int(W // 0.6)))]
@@ -535,7 +585,7 @@ def _place_chairs_around(placer: _Placer, rng, table_anchor, table_yaw, W, D, n:
     for x, side in slots:
         if placed >= n:
             break
-        parts, cw, cd = _chair(rng, style)
+        parts, cw, cd = chair(rng, style)
         # chair's front (+y local) faces the table; its centre sits just off the table edge
         local = np.array([x, side * (D / 2 + cd / 2 + rng.uniform(0.0, 0.15))])
         anchor = _rot(table_yaw, local) + table_anchor
@@ -546,11 +596,21 @@ def _place_chairs_around(placer: _Placer, rng, table_anchor, table_yaw, W, D, n:
             placed += 1
 
 
-def _place_on_supports(placer: _Placer, rng, n: int) -> None:
+def _place_on_supports(placer: _Placer, rng, n: int, v3: bool = False) -> None:
     for _ in range(n):
         if not placer.support:
             return
         x0, y0, x1, y1, z = placer.support[int(rng.integers(len(placer.support)))]
+        if v3 and rng.random() < 0.6:  # world v3: any clutter item (stacks, cylinders, bowls)
+            from tgsformer_core.data._furniture_v3 import clutter_item
+
+            parts, w, d = clutter_item(rng, z)
+            if x1 - x0 < w + 0.1 or y1 - y0 < d + 0.1:
+                continue
+            c = np.array([rng.uniform(x0 + w / 2 + 0.05, x1 - w / 2 - 0.05), rng.uniform(y0 + d / 2 + 0.05, y1 - d / 2 - 0.05)])
+            wparts, _ = placer._world(parts, c, float(rng.uniform(0, np.pi)), (-w / 2, -d / 2, w / 2, d / 2))
+            placer.items.extend(wparts)
+            continue
         w, d, h = rng.uniform(0.08, 0.35), rng.uniform(0.08, 0.3), rng.uniform(0.05, 0.35)
         if x1 - x0 < w + 0.1 or y1 - y0 < d + 0.1:
             continue
@@ -560,8 +620,14 @@ def _place_on_supports(placer: _Placer, rng, n: int) -> None:
         placer.items.append(_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))})
 
 
-def _place_floor_clutter(placer: _Placer, rng, n: int) -> None:
+def _place_floor_clutter(placer: _Placer, rng, n: int, v3: bool = False) -> None:
     for _ in range(n):
+        if v3 and rng.random() < 0.5:
+            from tgsformer_core.data._furniture_v3 import clutter_item
+
+            parts, w, d = clutter_item(rng)
+            placer.place(parts, w, d, "wall" if rng.random() < 0.6 else "free")
+            continue
         w, d, h = rng.uniform(0.15, 0.6), rng.uniform(0.15, 0.5), rng.uniform(0.1, 0.7)
         parts = [_part((0, 0, h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS))]
         placer.place(parts, w, d, "wall" if rng.random() < 0.6 else "free")
@@ -669,15 +735,61 @@ def _in_voids(x: float, y: float, voids) -> bool:
     return any(v[0] - 0.1 <= x <= v[2] + 0.1 and v[1] - 0.1 <= y <= v[3] + 0.1 for v in voids)
 
 
+class _Makers:
+    """The furniture templates :func:`build_room` draws from (v2's; v3 swaps in its variants)."""
+
+    bed = staticmethod(_bed)
+    sofa = staticmethod(_sofa)
+    table = staticmethod(_table)
+    chair = staticmethod(_chair)
+    office_chair = staticmethod(_office_chair)
+    stool = staticmethod(_stool)
+    cabinet = staticmethod(_cabinet)
+    tv_stand = staticmethod(_tv_stand)
+    wall_tv = staticmethod(_wall_tv)
+
+
+def _v3_makers() -> type:
+    from tgsformer_core.data import _furniture_v3 as f
+
+    class _MakersV3(_Makers):
+        bed = staticmethod(f.bed)
+        sofa = staticmethod(f.sofa)
+        table = staticmethod(f.table)
+        chair = staticmethod(f.chair)
+        office_chair = staticmethod(f.office_chair)
+        stool = staticmethod(f.stool)
+        cabinet = staticmethod(f.cabinet)
+        tv_stand = staticmethod(f.tv_stand)
+        wall_tv = staticmethod(f.wall_tv)
+
+    return _MakersV3
+
+
+def _assign_instances(items: list[dict]) -> None:
+    """``instance``: parts that share one drawn style (the same ``color_a`` array) form a group."""
+    ids: dict[int, int] = {}
+    for it in items:
+        it["instance"] = ids.setdefault(id(it["color_a"]), len(ids))
+
+
 def build_room(
     rng: np.random.Generator,
     size_xy_m: tuple[float, float] = (3.0, 7.0),
     height_m: tuple[float, float] = (2.4, 3.0),
     shape: str = "box",
+    variant: str = "v2",
+    independent_share: float = 0.75,
 ) -> Room:
-    """Sample one furnished room of floor plan ``shape`` (one of :data:`ROOM_SHAPES`)."""
+    """Sample one furnished room of floor plan ``shape`` (one of :data:`ROOM_SHAPES`) and
+    geometry ``variant`` (one of :data:`ROOM_VARIANTS`; ``independent_share``: v3's share of
+    instances whose appearance is drawn independently of their class)."""
     if shape not in ROOM_SHAPES:
         raise InputError(f"shape: expected one of {ROOM_SHAPES}, got {shape!r}")
+    if variant not in ROOM_VARIANTS:
+        raise InputError(f"variant: expected one of {ROOM_VARIANTS}, got {variant!r}")
+    v3 = variant == "v3"
+    mk = _v3_makers() if v3 else _Makers
     if shape == "corridor":
         Lx, Ly = _snap(rng.uniform(1.4, 2.4)), _snap(rng.uniform(5.0, 9.0))
         if rng.random() < 0.5:
@@ -695,8 +807,7 @@ def build_room(
     lo = np.array([x0, y0, 0.0])
     hi = np.array([x0 + Lx, y0 + Ly, H])
 
-    wood = [(0.55, 0.38, 0.22), (0.7, 0.55, 0.38), (0.45, 0.3, 0.18), (0.6, 0.6, 0.58), (0.35, 0.35, 0.38), (0.85, 0.85, 0.82)]
-    walls = [(0.9, 0.9, 0.87), (0.85, 0.82, 0.75), (0.75, 0.82, 0.85), (0.88, 0.8, 0.8), (0.8, 0.85, 0.78), (0.6, 0.62, 0.65), (0.95, 0.93, 0.85)]
+    wood, walls = _FLOOR_BASE_COLORS, _WALL_BASE_COLORS
     floor_style = _style(
         rng, wood[int(rng.integers(len(wood)))], patterns=(PATTERN_CHECKER, PATTERN_STRIPES, PATTERN_NOISE, PATTERN_TILES, PATTERN_GRAIN), scale=(0.15, 0.6)
     )
@@ -751,35 +862,41 @@ def build_room(
         windows.append(Window(wall, a0, a0 + width, sill, top))
 
     placer = _Placer(lo[:2], hi[:2], rng)
+    placer.any_yaw = v3
     for v in voids:
         placer.rects.append(v)
     for p in inner:
         placer.commit([p], _part_rect(p))
+    if v3:
+        from tgsformer_core.data._furniture_v3 import window_frames
+
+        for p in window_frames(rng, windows, lo, hi):
+            placer.commit([p], _part_rect(p))
 
     n_groups = {"open_plan": 2, "corridor": 0}.get(shape, 1)
     if shape == "two_rooms":
         n_groups = 2
     for g in range(n_groups):
         if rng.random() < (0.5 if g == 0 else 0.35):
-            parts, W, D = _bed(rng)
-            placer.place(parts, W, D, "wall")
+            parts, W, D = mk.bed(rng)
+            placer.place(parts, W, D, "wall", top_z=0.55 if v3 else None)
         if rng.random() < 0.65:
-            parts, W, D = _sofa(rng)
-            placer.place(parts, W, D, "wall" if rng.random() < 0.7 else "free")
+            parts, W, D = mk.sofa(rng)
+            placer.place(parts, W, D, "wall" if rng.random() < 0.7 else "free", top_z=0.45 if v3 else None)
         if rng.random() < 0.7:
             if rng.random() < 0.5:
-                parts, W, D = _wall_tv(rng)
+                parts, W, D = mk.wall_tv(rng)
                 for anchor, yaw, _lrect in placer.wall_pose(W, 0.3):
                     wparts, rect = placer._world(parts, anchor, yaw, (-W / 2, 0.0, W / 2, 0.3))
                     if placer._fits(rect):
                         placer.commit(wparts, rect, footprint=False)
                         break
             else:
-                parts, W, D, Hs = _tv_stand(rng)
+                parts, W, D, Hs = mk.tv_stand(rng)
                 placer.place(parts, W, D, "wall", top_z=None)
         for _ in range(int(rng.integers(1, 3))):
             kind = "coffee" if rng.random() < 0.3 else "dining"
-            parts, W, D, Ht = _table(rng, kind)
+            parts, W, D, Ht = mk.table(rng, kind)
             where = "wall" if (kind == "dining" and rng.random() < 0.35) else "free"
             if where == "wall":
                 desk_monitor = rng.random() < 0.5
@@ -791,25 +908,25 @@ def build_room(
                     anchor, yaw, _, _ = res
                     centre = anchor + _rot(yaw, np.array([0.0, D / 2]))
                     # a desk: one chair (or an office chair) in front of it
-                    _place_chairs_around(placer, rng, centre, yaw + np.pi, W, D, 1)
+                    _place_chairs_around(placer, rng, centre, yaw + np.pi, W, D, 1, mk.chair)
             else:
                 res = placer.place(parts, W, D, "free", top_z=Ht)
                 if res is not None and kind == "dining":
                     anchor, yaw, _, _ = res
-                    _place_chairs_around(placer, rng, anchor, yaw, W, D, int(rng.integers(1, 5)))
+                    _place_chairs_around(placer, rng, anchor, yaw, W, D, int(rng.integers(1, 5)), mk.chair)
     if shape == "open_plan" or (shape != "corridor" and rng.random() < 0.2):
         W = rng.uniform(1.5, 3.0)
         parts, W, D = _counter(rng, W, H)
         placer.place(parts, W, D, "wall")
         for _ in range(int(rng.integers(0, 3))):
-            parts, cw, cd = _stool(rng)
+            parts, cw, cd = mk.stool(rng)
             placer.place(parts, cw, cd, "free")
     for _ in range(int(rng.integers(1, 4 if shape != "corridor" else 5))):
-        parts, W, D, Hc = _cabinet(rng)
+        parts, W, D, Hc = mk.cabinet(rng)
         has_top = Hc < 1.3 and not any(p["label"] == OBJECTS for p in parts)
         placer.place(parts, W, D, "wall", top_z=Hc if has_top else None)
     for _ in range(int(rng.integers(0, 3))):
-        maker = (_chair, _office_chair, _stool)[int(rng.integers(3))]
+        maker = (mk.chair, mk.office_chair, mk.stool)[int(rng.integers(3))]
         parts, cw, cd = maker(rng)
         placer.place(parts, cw, cd, "free")
     for _ in range(int(rng.integers(0, 3))):
@@ -831,11 +948,12 @@ def build_room(
             continue
         wparts, _ = placer._world(_ceiling_lamp(rng, H), xy, 0.0, (-0.18, -0.18, 0.18, 0.18))
         placer.items.extend(wparts)
-    _place_on_supports(placer, rng, int(rng.integers(2, 8)))
-    _place_floor_clutter(placer, rng, int(rng.integers(2, 9)))
+    _place_on_supports(placer, rng, int(rng.integers(2, 8)) + (int(rng.integers(2, 8)) if v3 else 0), v3)
+    _place_floor_clutter(placer, rng, int(rng.integers(2, 9)), v3)
 
     for it in placer.items:
         it.setdefault("yaw", 0.0)
+    _assign_instances(placer.items)
     boxes = BoxSet.from_list(placer.items)
     shell = _shell_boxes(rng, lo, hi, windows, wall_style, floor_style, ceil_style)
     n_lights = int(rng.integers(1, 4))
@@ -851,7 +969,7 @@ def build_room(
     def as_style(d: dict) -> SurfaceStyle:
         return SurfaceStyle(d["color_a"], d["color_b"], d["pattern"], d["pattern_scale"], d["phase"])
 
-    return Room(
+    room = Room(
         lo=lo,
         hi=hi,
         windows=windows,
@@ -872,6 +990,11 @@ def build_room(
         light_gains=gains,
         tint=tint,
     )
+    if v3:
+        from tgsformer_core.data._appearance import repaint_independent
+
+        repaint_independent(room, rng, independent_share)
+    return room
 
 
 def _part_rect(p: dict) -> tuple[float, float, float, float]:

@@ -16,8 +16,8 @@ from tgsformer_core.data._camera import look_rotation, pose_matrix
 from tgsformer_core.data._scene import Room
 from tgsformer_core.errors import InputError
 
-PITCH_MODES: dict[str, tuple[float, float]] = {"down": (0.15, 0.5), "level": (-0.1, 0.12), "up": (-0.45, -0.12)}
-"""Per-scene base pitch ranges (radians, positive = looking down) of each mode."""
+PITCH_MODES: dict[str, tuple[float, float]] = {"down": (0.15, 0.5), "level": (-0.1, 0.12), "up": (-0.45, -0.12), "steep_down": (0.5, 0.85), "steep_up": (-0.7, -0.4)}
+"""Per-scene base pitch ranges (radians, positive = looking down) of each mode (``steep_*``: world v3)."""
 
 
 class _FreeMap:
@@ -107,11 +107,15 @@ def camera_trajectory(
     height_m: tuple[float, float] = (1.2, 1.6),
     pitch_modes: tuple[str, ...] = ("down",),
     pitch_mode_weights: tuple[float, ...] | None = None,
+    roll_rad: float = 0.0,
 ) -> list[np.ndarray]:
     """``n_frames`` smooth ``[4, 4]`` float64 ``T_world_cam`` poses inside ``room``.
 
     ``pitch_modes`` (keys of :data:`PITCH_MODES`) are drawn per scene with ``pitch_mode_weights``
-    (uniform if None); the default ``("down",)`` is the original ScanNet-like capture."""
+    (uniform if None); the default ``("down",)`` is the original ScanNet-like capture.
+    ``roll_rad > 0`` (world v3) adds a per-scene roll offset drawn from ``[-roll_rad, roll_rad]``
+    and a sway of up to ``roll_rad / 2`` (a tilted mount, a hand-held camera); 0 keeps the v2
+    path draw for draw (a 0.02 rad sway only)."""
     for m in pitch_modes:
         if m not in PITCH_MODES:
             raise InputError(f"pitch_modes: expected names from {sorted(PITCH_MODES)}, got {m!r}")
@@ -142,4 +146,6 @@ def camera_trajectory(
     roll = 0.02 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     h = rng.uniform(*height_m) + 0.04 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     h = np.clip(h, 0.3, room.hi[2] - 0.3)
+    if roll_rad > 0:
+        roll = roll + rng.uniform(-roll_rad, roll_rad) + rng.uniform(0, roll_rad / 2) * np.sin(2 * np.pi * rng.uniform(0.3, 1.5) * s + rng.uniform(0, 2 * np.pi))
     return [pose_matrix(look_rotation(yaw[i], pitch[i], roll[i]), np.array([xy[i, 0], xy[i, 1], h[i]])) for i in range(n_frames)]

@@ -122,10 +122,34 @@ class SyntheticConfig:
     """Depth-sensor artefacts."""
     write_labels: bool = False
     """Also write per-pixel labels to ``occscannet/synthetic_labels`` (not part of the real format)."""
+    geometry: str = "v2"
+    """Room geometry variant (:data:`._scene.ROOM_VARIANTS`): ``v2`` the shipped model's world,
+    ``v3`` shape variety within classes, any-yaw furniture, thick window frames, more clutter."""
+    appearance: str = "class"
+    """Appearance rule (:data:`._appearance.APPEARANCE_RULES`): ``class`` (v2: class palettes),
+    ``independent`` (v3: ``independent_share`` of the instances drawn independently of class),
+    ``swapped`` (``unseen_appearance``: every class in another's palette, from a generator the
+    training streams never use)."""
+    independent_share: float = 0.75
+    """World v3: share of instances (and of floors / walls) whose appearance ignores the class."""
+    camera_roll_rad: float = 0.0
+    """Per-scene camera roll offset range (v3: 0.15 rad); 0: v2's 0.02 rad sway only."""
 
 
 WORLDS: dict[str, dict] = {
+    "v2": {},
     "train": {},
+    "v3": {
+        "geometry": "v3",
+        "appearance": "independent",
+        "room_size_xy_m": (2.6, 8.5),
+        "room_height_m": (2.2, 3.4),
+        "camera_height_m": (0.8, 2.0),
+        "pitch_modes": ("down", "level", "up", "steep_down", "steep_up"),
+        "pitch_mode_weights": (0.35, 0.25, 0.15, 0.15, 0.1),
+        "camera_roll_rad": 0.15,
+    },
+    "unseen_appearance": {"appearance": "swapped"},
     "unseen": {
         "room_shapes": ("U", "corridor"),
         "room_shape_weights": (0.5, 0.5),
@@ -140,7 +164,14 @@ WORLDS: dict[str, dict] = {
         "pitch_mode_weights": None,
     },
 }
-"""Named generator settings (``--world``): ``train`` the training world (the defaults);
+"""Named generator settings (``--world``): ``v2`` (alias ``train``) the shipped model's training
+world (the defaults); ``v3`` the world that cannot be solved by colour (appearance independent
+of class for 75 % of the instances, shape variants within every class, any-yaw furniture, thick
+window frames, rooms 2.6-8.5 m, ceilings 2.2-3.4 m, cameras at 0.8-2.0 m with steeper pitches
+and up to 0.15 rad roll; U rooms, corridors and cameras below 0.75 m stay out of it so ``unseen``
+stays unseen); ``unseen_appearance`` exactly v2's layouts, labels and camera paths (use the val
+split of seed 0: the same scenes as v2's val) painted by the ``swapped`` rule from a generator
+no training stream uses;
 ``unseen`` settings never used in training (U-shaped rooms and corridors seen from a low robot
 camera at 0.35-0.75 m), the honest generalisation split; ``v1`` the floor plans and camera band
 of the first world (rectangular rooms, 1.2-1.6 m, looking down; the rest of the world is new)."""
@@ -164,6 +195,16 @@ def scene_name(split: str, index: int) -> str:
 def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
     """The generator of one scene: an independent stream per ``(seed, split, index)``."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index)]))
+
+
+APPEARANCE_STREAM: int = 0xA11CE
+"""Fourth entry of the seed sequence of the ``swapped`` appearance stream (training streams have
+three entries, so this generator is never used by them)."""
+
+
+def appearance_rng(seed: int, split: str, index: int) -> np.random.Generator:
+    """The generator of the ``swapped`` appearance of one scene (never a training stream)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index), APPEARANCE_STREAM]))
 
 
 def local_box_origin(T_world_cam: np.ndarray, grid_origin: np.ndarray, ahead_m: float, voxel: float = VOXEL_SIZE_M) -> np.ndarray:
@@ -216,8 +257,18 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
         if w.shape != (len(shapes),):
             raise InputError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
-    room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape)
-    poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
+    if cfg.geometry == "v2" and cfg.appearance not in ("class", "swapped"):
+        raise InputError(f"appearance: world geometry v2 takes 'class' or 'swapped', got {cfg.appearance!r}")
+    if cfg.geometry == "v3" and cfg.appearance != "independent":
+        raise InputError(f"appearance: world geometry v3 takes 'independent', got {cfg.appearance!r}")
+    room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape, variant=cfg.geometry, independent_share=cfg.independent_share)
+    if cfg.appearance == "swapped":
+        from tgsformer_core.data._appearance import repaint_swapped
+
+        repaint_swapped(room, appearance_rng(seed, split, index))
+    poses = camera_trajectory(
+        room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights, roll_rad=cfg.camera_roll_rad
+    )
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
@@ -333,6 +384,8 @@ def generate_dataset(
     if frames_per_scene < 1:
         raise InputError(f"frames_per_scene: expected >= 1, got {frames_per_scene}")
     cfg = dataclasses.replace(config or SyntheticConfig(), frames_per_scene=int(frames_per_scene), image_hw=tuple(image_hw))
+    if cfg.appearance == "swapped" and n_train_scenes > 0:
+        raise InputError(f"n_train_scenes: the 'swapped' appearance (unseen_appearance) is never used in training, expected 0, got {n_train_scenes}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = [(out_dir, "train", i, seed, cfg) for i in range(n_train_scenes)]
@@ -385,9 +438,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--write-labels", action="store_true", help="also write per-pixel label PNGs")
     p.add_argument(
         "--world",
-        default="train",
+        default="v2",
         choices=sorted(WORLDS),
-        help="generator settings: train (default), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), v1",
+        help=(
+            "generator settings: v2 (default, alias train: the shipped model's world), v3 (appearance independent of class, shape variety, "
+            "wider cameras), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), "
+            "unseen_appearance (v2's layouts in swapped class palettes; use with --seed 0 --train 0), v1"
+        ),
     )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
