@@ -240,14 +240,9 @@ def _dump(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
-    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
-    count of occupied target voxels) for the split lists."""
-    out_dir = Path(out_dir)
-    occ_root = out_dir / "occscannet"
-    emb_root = out_dir / "scene_occ"
-    name = scene_name(split, index)
-    phase = embodied_phase(split)
+def draw_scene(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, list[np.ndarray], str, np.random.Generator]:
+    """The room, its ``frames_per_scene`` ``T_world_cam`` poses and floor plan of one scene, and the
+    scene's generator positioned after them (rendering draws on from it). No files written."""
     rng = scene_rng(seed, split, index)
     shapes = tuple(cfg.room_shapes)
     if len(shapes) == 1:
@@ -269,6 +264,18 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
     poses = camera_trajectory(
         room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights, roll_rad=cfg.camera_roll_rad
     )
+    return room, poses, shape, rng
+
+
+def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
+    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
+    count of occupied target voxels) for the split lists."""
+    out_dir = Path(out_dir)
+    occ_root = out_dir / "occscannet"
+    emb_root = out_dir / "scene_occ"
+    name = scene_name(split, index)
+    phase = embodied_phase(split)
+    room, poses, shape, rng = draw_scene(split, index, seed, cfg)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
