@@ -1,5 +1,5 @@
 """Occ-ScanNet / EmbodiedOcc-ScanNet loaders on generated fixtures, GT-to-image alignment,
-bad-sample skipping, real-format variants, collation and photometric augmentation."""
+bad-sample skipping, real-format variants, collation and photometric / appearance augmentation."""
 
 from __future__ import annotations
 
@@ -14,10 +14,12 @@ import torch
 from PIL import Image
 
 from tgsformer_core.data import (
+    AppearanceAugmentConfig,
     DataError,
     EmbodiedScanNetDataset,
     OccScanNetDataset,
     PhotometricConfig,
+    appearance_augment,
     collate_frames,
     frame_from_batch,
     global_grid,
@@ -237,6 +239,37 @@ def test_photometric_augment_is_deterministic_and_bounded():
     assert torch.equal(batch[0], a) and not torch.equal(batch[1], a)  # one draw per image
     with pytest.raises(ValueError, match="image"):
         photometric_augment(torch.rand(4, 5, 5))
+
+
+def test_appearance_augment_is_deterministic_bounded_and_each_step_does_its_job():
+    img = torch.rand(3, 24, 32, generator=torch.Generator().manual_seed(0))
+    a = appearance_augment(img, generator=torch.Generator().manual_seed(3))
+    b = appearance_augment(img, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(a, b) and a.shape == img.shape and a.dtype == torch.float32
+    assert a.min() >= 0 and a.max() <= 1
+    assert any(not torch.equal(appearance_augment(img, generator=torch.Generator().manual_seed(s)), a) for s in range(4, 8))
+    off = AppearanceAugmentConfig(exposure_ev=0, gamma=1, p_channel_shuffle=0, p_grey=0, p_blur=0)
+    torch.testing.assert_close(appearance_augment(img, config=off), img)  # every step off: the identity
+    only = dict(exposure_ev=0, gamma=1, p_channel_shuffle=0, p_grey=0, p_blur=0)
+    shuf = appearance_augment(img, torch.Generator().manual_seed(1), AppearanceAugmentConfig(**only | {"p_channel_shuffle": 1}))
+    assert not torch.equal(shuf, img) and torch.equal(shuf.sort(0).values, img.sort(0).values)  # a permutation of channels
+    grey = appearance_augment(img, torch.Generator().manual_seed(1), AppearanceAugmentConfig(**only | {"p_grey": 1}))
+    assert torch.equal(grey[0], grey[1]) and torch.equal(grey[1], grey[2])
+    luma = (img * torch.tensor([0.299, 0.587, 0.114]).view(3, 1, 1)).sum(0)
+    torch.testing.assert_close(grey[0], luma)
+    blur = appearance_augment(img, torch.Generator().manual_seed(1), AppearanceAugmentConfig(**only | {"p_blur": 1}))
+    assert blur.std() < img.std() * 0.8  # noise is smoothed
+    torch.testing.assert_close(blur.mean(), img.mean(), atol=0.02, rtol=0)  # normalised kernel keeps the mean
+    flat = torch.full((3, 8, 8), 0.4)
+    torch.testing.assert_close(appearance_augment(flat, torch.Generator().manual_seed(1), AppearanceAugmentConfig(**only | {"p_blur": 1})), flat)
+    ev = appearance_augment(flat, torch.Generator().manual_seed(2), AppearanceAugmentConfig(**only | {"exposure_ev": 1.0}))
+    ratio = float(ev[0, 0, 0] / 0.4)
+    assert 0.5 - 1e-6 <= ratio <= 2.0 + 1e-6 and torch.equal(ev, ev[0, 0, 0].expand_as(ev))  # one gain for the image
+    batch = appearance_augment(torch.stack([img, img]), generator=torch.Generator().manual_seed(3))
+    assert torch.equal(batch[0], a)  # one fixed draw of 7 uniforms per image
+    assert appearance_augment(torch.rand(3, 2, 2), generator=torch.Generator().manual_seed(0)).shape == (3, 2, 2)  # tiny images
+    with pytest.raises(ValueError, match="image"):
+        appearance_augment(torch.rand(2, 5, 5))
 
 
 def test_dataset_augment_is_reproducible(data_dir):

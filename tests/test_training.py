@@ -39,6 +39,22 @@ def totals(out: Path) -> dict[int, float]:
     return {int(r["step"]): float(r["total"]) for r in read_csv(out / "loss.csv")}
 
 
+def test_augment_batch_touches_only_images_and_is_seeded():
+    from tgsformer_core.training.train import augment_batch
+
+    g = torch.Generator().manual_seed(0)
+    batch = {"image": torch.rand(2, 3, 12, 16, generator=g), "depth": torch.rand(2, 1, 12, 16, generator=g), "target": torch.randint(0, 12, (2, 60, 60, 36), generator=g)}
+    plain = augment_batch(batch, 0, 5, 0)
+    strong = augment_batch(batch, 0, 5, 0, appearance=True)
+    again = augment_batch(batch, 0, 5, 0, appearance=True)
+    assert torch.equal(strong["image"], again["image"]) and not torch.equal(strong["image"], plain["image"])
+    for out in (plain, strong):
+        assert out["depth"] is batch["depth"] and out["target"] is batch["target"]  # labels and depth untouched
+        assert out["image"].shape == batch["image"].shape and out["image"].dtype == torch.float32
+        assert out["image"].min() >= 0 and out["image"].max() <= 1
+    assert TrainConfig().appearance_augment is False  # off by default (the paper's recipe has none)
+
+
 def test_lr_schedule_warmup_then_cosine():
     f = [lr_factor(s, 100, 10, 0.01) for s in range(100)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)

@@ -7,7 +7,7 @@ Modules: :mod:`.occscannet` (per frame), :mod:`.embodied` (per scene), :mod:`.te
 """
 
 from tgsformer_core.data._io import DataError
-from tgsformer_core.data.augment import PhotometricConfig, photometric_augment
+from tgsformer_core.data.augment import AppearanceAugmentConfig, PhotometricConfig, appearance_augment, photometric_augment
 from tgsformer_core.data.embodied import EmbodiedScanNetDataset, global_grid
 from tgsformer_core.data.occscannet import (
     OccScanNetDataset,
@@ -17,11 +17,13 @@ from tgsformer_core.data.occscannet import (
 from tgsformer_core.data.temporal import TemporalWindowSampler, pad_window
 
 __all__ = [
+    "AppearanceAugmentConfig",
     "DataError",
     "EmbodiedScanNetDataset",
     "OccScanNetDataset",
     "PhotometricConfig",
     "TemporalWindowSampler",
+    "appearance_augment",
     "collate_frames",
     "frame_from_batch",
     "global_grid",

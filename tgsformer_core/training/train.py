@@ -115,6 +115,9 @@ class TrainConfig:
     log_every: int = 10
     augment: bool = True
     """Photometric augmentation of training images."""
+    appearance_augment: bool = False
+    """Also exposure / channel shuffle / grey / blur (:func:`~tgsformer_core.data.augment.appearance_augment`,
+    issue 24). Off by default: not in the paper's recipe."""
     num_workers: int = 0
     seed: int = 0
     device: str = "auto"
@@ -364,13 +367,17 @@ def collate(dataset, indices: list[int]) -> dict[str, Any]:
     return collate_frames([dataset[i] for i in indices])
 
 
-def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int) -> dict[str, Any]:
-    """Photometric jitter of the images, deterministic in ``(seed, step, rank)``."""
-    from tgsformer_core.data.augment import photometric_augment
+def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int, appearance: bool = False) -> dict[str, Any]:
+    """Photometric jitter of the images (and, with ``appearance``, exposure / channel shuffle /
+    grey / blur), deterministic in ``(seed, step, rank)``; every other key is passed through."""
+    from tgsformer_core.data.augment import appearance_augment, photometric_augment
 
     g = torch.Generator().manual_seed((seed * 1_000_003 + step) * 97 + rank)
     batch = dict(batch)
-    batch["image"] = torch.stack([photometric_augment(img, generator=g) for img in batch["image"]])
+    images = [photometric_augment(img, generator=g) for img in batch["image"]]
+    if appearance:
+        images = [appearance_augment(img, generator=g) for img in images]
+    batch["image"] = torch.stack(images)
     return batch
 
 
@@ -557,7 +564,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         else:
             batch = collate(dataset, indices)
         if cfg.augment:
-            batch = augment_batch(batch, cfg.seed, step, info.rank)
+            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment)
         if cfg.stage == 1:
             terms = mono_loss(proxy, batch, cfg.loss, device)
         else:
@@ -681,6 +688,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--no-augment", dest="augment", action="store_false")
+    p.add_argument(
+        "--appearance-augment",
+        action="store_true",
+        help="also exposure / channel shuffle / grey / blur on training images (issue 24; off by default, not the paper's recipe)",
+    )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
     p.add_argument("--no-progress", dest="progress", action="store_false")
