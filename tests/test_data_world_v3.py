@@ -116,7 +116,10 @@ def test_v3_shapes_vary_within_classes():
         assert v3["n_parts"][c] >= 4 and v3["n_parts"][c] > v2["n_parts"][c], (c, v2, v3)
     # free-standing furniture at any yaw: many tables far from a right angle
     yaw_off = [
-        abs((y + np.pi / 4) % (np.pi / 2) - np.pi / 4) for room, *_ in _rooms("v3", "train", 15) for y, lab in zip(room.boxes.yaw, room.boxes.label) if lab == TABLE
+        abs((y + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+        for room, *_ in _rooms("v3", "train", 15)
+        for y, lab in zip(room.boxes.yaw, room.boxes.label)
+        if lab == TABLE
     ]
     assert np.mean(np.array(yaw_off) > 0.3) > 0.2
 

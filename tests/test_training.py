@@ -43,7 +43,11 @@ def test_augment_batch_touches_only_images_and_is_seeded():
     from tgsformer_core.training.train import augment_batch
 
     g = torch.Generator().manual_seed(0)
-    batch = {"image": torch.rand(2, 3, 12, 16, generator=g), "depth": torch.rand(2, 1, 12, 16, generator=g), "target": torch.randint(0, 12, (2, 60, 60, 36), generator=g)}
+    batch = {
+        "image": torch.rand(2, 3, 12, 16, generator=g),
+        "depth": torch.rand(2, 1, 12, 16, generator=g),
+        "target": torch.randint(0, 12, (2, 60, 60, 36), generator=g),
+    }
     plain = augment_batch(batch, 0, 5, 0)
     strong = augment_batch(batch, 0, 5, 0, appearance=True)
     again = augment_batch(batch, 0, 5, 0, appearance=True)

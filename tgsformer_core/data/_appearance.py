@@ -27,7 +27,6 @@ import colorsys
 import numpy as np
 
 from tgsformer_core.data._scene import (
-    _CLASS_BASE_COLORS,
     _FLOOR_BASE_COLORS,
     _WALL_BASE_COLORS,
     BED,
@@ -136,7 +135,12 @@ def repaint_swapped(room: Room, rng: np.random.Generator) -> None:
             _apply(room.boxes, idx, _class_style(rng, SWAPPED_PALETTE[label]))
         else:  # window frames and the like: any colour
             _apply(room.boxes, idx, random_style(rng) | {"specular": 0.0})
-    floor = _style(rng, _WALL_BASE_COLORS[int(rng.integers(len(_WALL_BASE_COLORS)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_STRIPES, PATTERN_TILES), scale=(0.2, 1.0))
+    floor = _style(
+        rng,
+        _WALL_BASE_COLORS[int(rng.integers(len(_WALL_BASE_COLORS)))],
+        patterns=(PATTERN_PLAIN, PATTERN_NOISE, PATTERN_STRIPES, PATTERN_TILES),
+        scale=(0.2, 1.0),
+    )
     room.floor_style = _surface(floor)
     wall = _style(
         rng,
@@ -145,4 +149,6 @@ def repaint_swapped(room: Room, rng: np.random.Generator) -> None:
         scale=(0.15, 0.6),
     )
     _set_walls(room, wall)
-    room.ceiling_style = _surface(_style(rng, _WALL_BASE_COLORS[int(rng.integers(len(_WALL_BASE_COLORS)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE), scale=(0.3, 1.0)))
+    room.ceiling_style = _surface(
+        _style(rng, _WALL_BASE_COLORS[int(rng.integers(len(_WALL_BASE_COLORS)))], patterns=(PATTERN_PLAIN, PATTERN_NOISE), scale=(0.3, 1.0))
+    )

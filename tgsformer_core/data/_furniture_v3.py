@@ -187,7 +187,10 @@ def chair(rng, style: dict | None = None) -> tuple[list[dict], float, float]:
     if kind == 2:  # upholstered armchair: a block seat, thick back and arms
         W, D = rng.uniform(0.7, 0.95), rng.uniform(0.7, 0.9)
         hs = rng.uniform(0.38, 0.45)
-        parts = [_part((0, 0.05, hs / 2), (W / 2 - 0.1, D / 2 - 0.05, hs / 2), CHAIR, s), _part((0, -D / 2 + 0.1, rng.uniform(0.4, 0.5)), (W / 2, 0.1, 0.4), CHAIR, s)]
+        parts = [
+            _part((0, 0.05, hs / 2), (W / 2 - 0.1, D / 2 - 0.05, hs / 2), CHAIR, s),
+            _part((0, -D / 2 + 0.1, rng.uniform(0.4, 0.5)), (W / 2, 0.1, 0.4), CHAIR, s),
+        ]
         for sx in (-1, 1):
             parts.append(_part((sx * (W / 2 - 0.08), 0, 0.3), (0.08, D / 2, 0.3), CHAIR, s))
         return parts, W, D
@@ -262,7 +265,9 @@ def wall_tv(rng) -> tuple[list[dict], float, float]:
         off = rng.uniform(0.05, 0.15)
         p = parts[0]
         parts = [dict(p, center=p["center"] + np.array([0, off, 0]))]
-        parts.append(_part((0, off / 2, p["center"][2]), (0.1, off / 2, 0.1), TVS, {k: p[k] for k in ("color_a", "color_b", "pattern", "pattern_scale", "phase")}))
+        parts.append(
+            _part((0, off / 2, p["center"][2]), (0.1, off / 2, 0.1), TVS, {k: p[k] for k in ("color_a", "color_b", "pattern", "pattern_scale", "phase")})
+        )
         d = d + off
     return parts, tw, d
 
@@ -283,7 +288,10 @@ def clutter_item(rng, z0: float = 0.0) -> tuple[list[dict], float, float]:
         parts, z, w = [], z0, rng.uniform(0.2, 0.45)
         for _ in range(int(rng.integers(2, 5))):
             h = rng.uniform(0.04, 0.15)
-            parts.append(_part((rng.normal(0, 0.01), rng.normal(0, 0.01), z + h / 2), (w / 2, w * 0.35, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw_local": rng.uniform(-0.3, 0.3)})
+            parts.append(
+                _part((rng.normal(0, 0.01), rng.normal(0, 0.01), z + h / 2), (w / 2, w * 0.35, h / 2), OBJECTS, _class_style(rng, OBJECTS))
+                | {"yaw_local": rng.uniform(-0.3, 0.3)}
+            )
             z += h
             w *= rng.uniform(0.75, 0.95)
         return parts, 0.5, 0.5
@@ -329,4 +337,3 @@ def window_frames(rng, windows: list[Window], lo: np.ndarray, hi: np.ndarray) ->
                 c, h = (u, hi[1] - dep / 2, z), (hu, dep / 2, hz)
             out.append(_part(c, h, WINDOW, s) | {"yaw": 0.0})
     return out
-

@@ -16,7 +16,13 @@ from tgsformer_core.data._camera import look_rotation, pose_matrix
 from tgsformer_core.data._scene import Room
 from tgsformer_core.errors import InputError
 
-PITCH_MODES: dict[str, tuple[float, float]] = {"down": (0.15, 0.5), "level": (-0.1, 0.12), "up": (-0.45, -0.12), "steep_down": (0.5, 0.85), "steep_up": (-0.7, -0.4)}
+PITCH_MODES: dict[str, tuple[float, float]] = {
+    "down": (0.15, 0.5),
+    "level": (-0.1, 0.12),
+    "up": (-0.45, -0.12),
+    "steep_down": (0.5, 0.85),
+    "steep_up": (-0.7, -0.4),
+}
 """Per-scene base pitch ranges (radians, positive = looking down) of each mode (``steep_*``: world v3)."""
 
 
@@ -147,5 +153,7 @@ def camera_trajectory(
     h = rng.uniform(*height_m) + 0.04 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * s + rng.uniform(0, 2 * np.pi))
     h = np.clip(h, 0.3, room.hi[2] - 0.3)
     if roll_rad > 0:
-        roll = roll + rng.uniform(-roll_rad, roll_rad) + rng.uniform(0, roll_rad / 2) * np.sin(2 * np.pi * rng.uniform(0.3, 1.5) * s + rng.uniform(0, 2 * np.pi))
+        roll = (
+            roll + rng.uniform(-roll_rad, roll_rad) + rng.uniform(0, roll_rad / 2) * np.sin(2 * np.pi * rng.uniform(0.3, 1.5) * s + rng.uniform(0, 2 * np.pi))
+        )
     return [pose_matrix(look_rotation(yaw[i], pitch[i], roll[i]), np.array([xy[i, 0], xy[i, 1], h[i]])) for i in range(n_frames)]

@@ -623,7 +623,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                 save_training_state(state_path, model, optimizer, step, extra=extra)
                 save_checkpoint(model, mcfg, out / "checkpoint", metadata={"step": step, "stage": cfg.stage})
                 plot_curves(out / "loss.csv", out / "loss.png", title=f"stage {cfg.stage}")
-                log.info("step %d / %d checkpointed, loss %.4f, %.0f s in this process", step, cfg.steps, last.get("total", float("nan")), time.perf_counter() - t0)
+                log.info(
+                    "step %d / %d checkpointed, loss %.4f, %.0f s in this process", step, cfg.steps, last.get("total", float("nan")), time.perf_counter() - t0
+                )
             if info.enabled:
                 torch.distributed.barrier()
     if bar is not None:
@@ -673,9 +675,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--epochs", type=float, default=None, help="length in passes over the train split (default: the paper's, 10 for stage 1, 5 for stage 2)")
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and exit after this step; rerun to resume")
-    p.add_argument(
-        "--stop-after-s", type=float, default=None, help="checkpoint and exit after this many seconds of training in this process; rerun to resume"
-    )
+    p.add_argument("--stop-after-s", type=float, default=None, help="checkpoint and exit after this many seconds of training in this process; rerun to resume")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument(
         "--stage2-mode",
