@@ -82,12 +82,17 @@ def photometric_augment(
 ) -> Tensor:
     """Jittered copy of ``image`` (same shape, float, clamped to ``[0, 1]``); one draw per image."""
     cfg = config or PhotometricConfig()
+    return _per_image(image, lambda im: _augment_one(im, generator, cfg))
+
+
+def _per_image(image: Tensor, one) -> Tensor:
+    """``one`` on the float copy of a ``[3, H, W]`` image or of each image of ``[B, 3, H, W]``."""
     if image.dim() == 3:
         if image.shape[0] != 3:
             raise InputError(f"image: expected [3, H, W], got {list(image.shape)}")
-        return _augment_one(image.float(), generator, cfg)
+        return one(image.float())
     if image.dim() == 4 and image.shape[1] == 3:
-        return torch.stack([_augment_one(im.float(), generator, cfg) for im in image])
+        return torch.stack([one(im.float()) for im in image])
     raise InputError(f"image: expected [3, H, W] or [B, 3, H, W], got {list(image.shape)}")
 
 
@@ -170,13 +175,7 @@ def appearance_augment(
     """Exposure / channel shuffle / grey / blur copy of ``image`` (same shape, float32, in
     ``[0, 1]``); one draw of 7 uniforms per image from ``generator``."""
     cfg = config or AppearanceAugmentConfig()
-    if image.dim() == 3:
-        if image.shape[0] != 3:
-            raise InputError(f"image: expected [3, H, W], got {list(image.shape)}")
-        return _appearance_one(image.float(), generator, cfg)
-    if image.dim() == 4 and image.shape[1] == 3:
-        return torch.stack([_appearance_one(im.float(), generator, cfg) for im in image])
-    raise InputError(f"image: expected [3, H, W] or [B, 3, H, W], got {list(image.shape)}")
+    return _per_image(image, lambda im: _appearance_one(im, generator, cfg))
 
 
 class AppearanceAugment(torch.nn.Module):
