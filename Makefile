@@ -5,7 +5,9 @@ VENV   ?= .venv
 TORCH  ?= auto
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-TF2    := tgsformer_ros/interfaces/tf2_msgs
+IFACES := tgsformer_ros/interfaces
+# the interface packages build_interfaces.py builds into the venv (tf2_msgs, vision_msgs, tgsformer_interfaces)
+IFACE_SRC := $(IFACES)/build_interfaces.py $(IFACES)/wheel_python_includes.cmake $(wildcard $(IFACES)/*/CMakeLists.txt $(IFACES)/*/package.xml $(IFACES)/*/msg/*.msg $(IFACES)/*/srv/*.srv)
 
 .PHONY: venv torch demo test bench lint check-lock clean
 
@@ -21,7 +23,7 @@ sys.exit(0 if re.search(r"^ros-rclpy==" + re.escape(v) + r"\b", open("requiremen
 endef
 export STALE_ROS
 
-$(STAMP): requirements.lock setup.py tgsformer_ros/venv_torch.py tgsformer_ros/interfaces/build_tf2_msgs.py $(TF2)/CMakeLists.txt $(TF2)/package.xml $(wildcard $(TF2)/msg/*.msg)
+$(STAMP): requirements.lock setup.py tgsformer_ros/venv_torch.py $(IFACE_SRC)
 	@$(PY) -c "$$STALE_ROS" 2>/dev/null; if [ $$? -eq 3 ]; then echo "$(VENV) has another ROS distribution's rclpy than requirements.lock: recreating it"; rm -rf $(VENV); fi
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
@@ -29,7 +31,7 @@ $(STAMP): requirements.lock setup.py tgsformer_ros/venv_torch.py tgsformer_ros/i
 	$(PY) -m pip install --quiet -r requirements.lock
 	$(PY) tgsformer_ros/venv_torch.py --torch $(TORCH) --check
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
-	$(PY) tgsformer_ros/interfaces/build_tf2_msgs.py
+	$(PY) $(IFACES)/build_interfaces.py
 	@touch $(STAMP)
 
 # switch the torch build of an existing venv: make torch TORCH=cuda

@@ -20,7 +20,7 @@ import pytest
 from _ros_fixtures import spun_node, stop_mapper, wait_for
 
 pytestmark = pytest.mark.ros
-pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_tf2_msgs.py)")
+pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_interfaces.py)")
 
 FRAMES = 5
 NODE = "tf_mapper"

@@ -1,6 +1,6 @@
 """tf2_msgs as ``make venv`` builds it: the real type, across two processes, over real DDS.
 
-The PyPI ROS wheels have no tf2_msgs; ``tgsformer_ros/interfaces/build_tf2_msgs.py`` builds it with
+The PyPI ROS wheels have no tf2_msgs; ``tgsformer_ros/interfaces/build_interfaces.py`` builds it with
 the wheels' rosidl. A publisher in a child process sends ``/tf`` until this process has received a
 TFMessage; the received transforms must equal what was sent and the topic's type hash must be the
 canonical Jazzy one (a hand-written Python class with the same name would fail here: it has no
@@ -119,8 +119,8 @@ def _build_script():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parent.parent / "tgsformer_ros" / "interfaces" / "build_tf2_msgs.py"
-    spec = importlib.util.spec_from_file_location("build_tf2_msgs", path)
+    path = Path(__file__).resolve().parent.parent / "tgsformer_ros" / "interfaces" / "build_interfaces.py"
+    spec = importlib.util.spec_from_file_location("build_interfaces", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return path, mod

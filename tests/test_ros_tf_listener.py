@@ -16,7 +16,7 @@ import pytest
 
 pytestmark = pytest.mark.ros
 
-tf2_msgs = pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_tf2_msgs.py)")
+tf2_msgs = pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_interfaces.py)")
 
 PUB = textwrap.dedent(
     """

@@ -252,7 +252,7 @@ class MapperNode(Node):
                 raise StartupError(
                     str(
                         TfUnavailableError(
-                            "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_tf2_msgs.py), or source a ROS 2 install"
+                            "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_interfaces.py), or source a ROS 2 install"
                         )
                     )
                 )

@@ -70,7 +70,7 @@ class TfListener:
         except ImportError as e:
             raise TfUnavailableError(
                 "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv "
-                "(python tgsformer_ros/interfaces/build_tf2_msgs.py), or source a ROS 2 install"
+                "(python tgsformer_ros/interfaces/build_interfaces.py), or source a ROS 2 install"
             ) from e
         self._node = node
         self._on_problem = on_problem or (lambda kind, msg: None)

@@ -7,7 +7,7 @@
     The messages of ROS 2's tf2_msgs (TFMessage, TF2Error), for environments built from the PyPI
     ROS wheels, which do not publish tf2_msgs. Only the messages tgsformer needs; the services and
     actions of the upstream package are left out. Built into .venv by `make venv`
-    (tgsformer_ros/interfaces/build_tf2_msgs.py). Ignored by colcon (COLCON_IGNORE): a system ROS
+    (tgsformer_ros/interfaces/build_interfaces.py). Ignored by colcon (COLCON_IGNORE): a system ROS
     install has the real package.
   </description>
   <maintainer email="maintainers@tgsformer.invalid">tgsformer maintainers</maintainer>
