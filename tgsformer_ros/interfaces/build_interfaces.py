@@ -90,7 +90,7 @@ def _query(python: str) -> dict[str, str]:
         "print(sys.prefix); print(sysconfig.get_paths()['include']); print(numpy.get_include()); "
         "print('%d.%d' % sys.version_info[:2])"
     )
-    proc = subprocess.run([python, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run([python, "-c", code], capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"{python} cannot import numpy (install requirements.lock first):\n{proc.stderr.strip()}")
     prefix, include, np_include, version = proc.stdout.split()
