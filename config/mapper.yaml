@@ -102,6 +102,14 @@ mapper:
     save_map_on_shutdown: false
     # Rerun sink: '' (off), 'save:<file.rrd>', 'spawn' or 'serve' (127.0.0.1)  (read-only: restart to change)
     rerun: ''
+    # keep the object layer (connected components of the object classes in the global map) and publish ~/objects (vision_msgs/Detection3DArray, latched) and ~/object_markers on change; ~/find_objects answers from it
+    publish_objects: true
+    # a map voxel takes part in an object only when its class probability is at least this  (range [0, 1])
+    objects_min_voxel_confidence: 0.3
+    # an object is reported when it has at least this many 0.08 m voxels  (range [1, 10000000])
+    objects_min_voxels: 10
+    # an object is reported when the mean class probability of its voxels is at least this (its score)  (range [0, 1])
+    objects_min_mean_confidence: 0.4
     # where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)  (read-only: restart to change)
     pose_source: topic
     # the camera's optical frame for TF lookups; empty = the image's header.frame_id  (read-only: restart to change)

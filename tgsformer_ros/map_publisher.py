@@ -20,6 +20,11 @@ Topics (all latched: reliable + transient_local, depth 1, in ``map_frame``):
     viewer converges. Past ``max_marker_voxels`` voxels the cubes are decimated (every k-th voxel
     of each block); the first time and whenever k changes this is logged, and the diagnostics
     carry ``map_marker_decimation``.
+``~/objects`` (vision_msgs/Detection3DArray) and ``~/object_markers`` (MarkerArray)
+    The object layer (:class:`~tgsformer_core.mapping.objects.ObjectLayer`), brought up to date
+    from the same changed blocks right after the re-splat and published only when the reported
+    objects changed (and after a reset / load); markers carry ``DELETE`` for vanished objects
+    (:mod:`msg_conversions.detections`). Off with ``publish_objects: false``.
 
 Threading: :class:`MapPublisher` runs its own thread. Each period it takes the model lock only
 to gather a consistent snapshot (``MappingPipeline.map_prepare``: the journal of changed
@@ -144,7 +149,8 @@ class MapPublisher:
         pipeline: the node's ``MappingPipeline``.
         lock: the node's model lock.
         publish: ``publish(publisher, msg)`` (the node's, which is silent during shutdown).
-        pubs: ``{"map", "map_updates", "map_markers"}`` publishers.
+        pubs: ``{"map", "map_updates", "map_markers"}`` publishers, plus ``"objects"`` and
+            ``"object_markers"`` for the object layer (absent: the layer is not published).
         cfg: ``() -> MapperConfig`` (read every period: parameters may change at run time).
         now: ``() -> builtin_interfaces/Time`` stamp of the outputs.
         count / log: the node's problem counters and rate-limited logger.
@@ -179,6 +185,13 @@ class MapPublisher:
         self.on_published = on_published
         c = cfg()
         self.messages = MapMessages(c.map_frame, c.max_marker_voxels)
+        from tgsformer_core.mapping.objects import ObjectLayer
+
+        self.objects = ObjectLayer(c.object_config())
+        self.objects_lock = threading.Lock()
+        """Held while the object layer is updated; :meth:`find_objects` takes it to read."""
+        self._objects_published_version = -1
+        self._object_ids: set[int] = set()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._force_full = True
@@ -195,6 +208,10 @@ class MapPublisher:
             "map_gather_ms": 0.0,
             "map_marker_decimation": 1,
             "map_markers": 0,
+            "objects": 0,
+            "objects_update_ms": 0.0,
+            "objects_merges": 0,
+            "objects_splits": 0,
         }
         self.published = threading.Event()
         """Set after each publish (tests wait on it)."""
@@ -284,6 +301,7 @@ class MapPublisher:
                     self._publish(self.pubs["map_markers"], arr)
             if full:
                 self._last_full_markers = time.monotonic()
+        self._publish_objects(cfg, bm, changed, stamp)
         self._force_full = False
         if (self.viz is not None and bm.n_voxels) or self.on_published is not None:
             c, lab, _ = bm.occupied(minc)
@@ -292,6 +310,41 @@ class MapPublisher:
             if self.on_published is not None:
                 self.on_published(c, lab, stamp)
         self._record(t0, gather_s, len(changed), len(bm), bm.n_voxels)
+
+    def _publish_objects(self, cfg, bm, changed: list[int], stamp) -> None:
+        """Update the object layer from ``changed`` and publish ``~/objects`` / markers on change."""
+        if not cfg.publish_objects or "objects" not in self.pubs:
+            return
+        t0 = time.perf_counter()
+        stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        with self.objects_lock:
+            self.objects.configure(cfg.object_config())
+            self.objects.update(bm, changed, stamp_ns)
+            version = self.objects.version
+            objs = self.objects.objects() if version != self._objects_published_version or self._force_full else None
+            counters = self.objects.counters
+        ms = (time.perf_counter() - t0) * 1e3
+        with self._stats_lock:
+            self.stats.update(objects_update_ms=round(ms, 2), objects_merges=counters.merges, objects_splits=counters.splits)
+            if objs is not None:
+                self.stats["objects"] = len(objs)
+        if objs is None:
+            return
+        from msg_conversions.detections import msg_from_objects, object_markers  # vision_msgs: built by make venv
+
+        self._publish(self.pubs["objects"], msg_from_objects(objs, stamp, cfg.map_frame))
+        ids = {o.id for o in objs}
+        if "object_markers" in self.pubs and (objs or self._object_ids):
+            self._publish(self.pubs["object_markers"], object_markers(objs, sorted(self._object_ids - ids), stamp, cfg.map_frame))
+        self._object_ids = ids
+        self._objects_published_version = version
+        if self.viz is not None and hasattr(self.viz, "log_objects"):
+            self.viz.log_objects(objs)
+
+    def find_objects(self, class_name: str = "", point_m=None, radius_m: float = 0.0, max_results: int = 0):
+        """``ObjectLayer.find`` under the layer's lock (any thread, e.g. the ``~/find_objects`` service)."""
+        with self.objects_lock:
+            return self.objects.find(class_name, point_m, radius_m, max_results)
 
     def _record(self, t0: float, gather_s: float, changed: int, blocks: int, voxels: int) -> None:
         ms = (time.perf_counter() - t0) * 1e3

@@ -18,7 +18,12 @@ frame's local grid, occupied voxels), ``~/map``, ``~/map_updates`` and ``~/map_m
 best-effort images are otherwise lost in shared memory; :mod:`tgsformer_ros.dds`) and spins a
 multi-threaded executor: sensor callbacks are in a reentrant group and drain while a service or
 timer callback waits for the model.
-Services: ``~/reset`` and ``~/save_map`` (std_srvs/Trigger).
+Services: ``~/reset`` and ``~/save_map`` (std_srvs/Trigger), ``~/find_objects``
+(tgsformer_interfaces/FindObjects: objects of a class, nearest to a point first).
+
+Objects (``publish_objects``): ``~/objects`` (vision_msgs/Detection3DArray, latched, on change)
+and ``~/object_markers`` (MarkerArray, latched), from the object layer the map publisher keeps
+(:mod:`tgsformer_core.mapping.objects`; ``docs/objects.md``).
 
 Structure (as isaac_ros_nvblox's node): subscription callbacks only validate cheaply and queue
 into one :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (the same policy ``tgsformer run``
@@ -252,7 +257,7 @@ class MapperNode(Node):
                 raise StartupError(
                     str(
                         TfUnavailableError(
-                            "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it into .venv (python tgsformer_ros/interfaces/build_interfaces.py), or source a ROS 2 install"
+                            "pose_source 'tf' needs tf2_msgs, which has no PyPI wheel: `make venv` builds it (tgsformer_ros/interfaces/build_interfaces.py), or source a ROS 2 install"
                         )
                     )
                 )
@@ -439,8 +444,14 @@ class MapperNode(Node):
         self.pub_map = self.create_publisher(PointCloud2, "~/map", LATCHED)
         self.pub_map_markers = self.create_publisher(MarkerArray, "~/map_markers", LATCHED)
         self.pub_map_updates = self.create_publisher(PointCloud2, "~/map_updates", LATCHED)
+        map_pubs = {"map": self.pub_map, "map_updates": self.pub_map_updates, "map_markers": self.pub_map_markers}
+        if self._objects_available():
+            from vision_msgs.msg import Detection3DArray
+
+            map_pubs["objects"] = self.create_publisher(Detection3DArray, "~/objects", LATCHED)
+            map_pubs["object_markers"] = self.create_publisher(MarkerArray, "~/object_markers", LATCHED)
         self.map_publisher = MapPublisher(
-            self.pipeline, self._model_lock, self._publish, {"map": self.pub_map, "map_updates": self.pub_map_updates, "map_markers": self.pub_map_markers},
+            self.pipeline, self._model_lock, self._publish, map_pubs,
             lambda: self.cfg, lambda: self.get_clock().now().to_msg(), self.health.count, self.problems, self.viz,
             on_published=self._publish_projected_map,
         )  # fmt: skip
@@ -449,6 +460,17 @@ class MapperNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, self.cfg.diagnostics_topic, RELIABLE_10)
         self.pub_projected = self.create_publisher(OccupancyGrid, "~/projected_map", LATCHED)
         self.pub_projected_updates = self.create_publisher(OccupancyGrid, "~/projected_map_updates", RELIABLE_10)
+
+    def _objects_available(self) -> bool:
+        """vision_msgs and tgsformer_interfaces import (``make venv`` builds both); else the
+        object outputs are left out with one warning."""
+        try:
+            import tgsformer_interfaces.srv  # noqa: F401 - the import is the check
+            import vision_msgs.msg  # noqa: F401
+        except ImportError as e:
+            self.get_logger().warning(f"~/objects, ~/object_markers and ~/find_objects are off: {e} (make venv builds vision_msgs and tgsformer_interfaces)")
+            return False
+        return True
 
     def _set_publish_gaussians(self, on: bool) -> None:
         """``publish_gaussians`` at start or at run time: the publisher exists from the first
@@ -468,6 +490,31 @@ class MapperNode(Node):
     def _create_services(self) -> None:
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/save_map", self._on_save_map)
+        if "objects" in self.map_publisher.pubs:
+            from tgsformer_interfaces.srv import FindObjects
+
+            self.create_service(FindObjects, "~/find_objects", self._on_find_objects)
+
+    def _on_find_objects(self, request, response):
+        """Objects of ``class_name`` nearest ``query_point`` first (reads the object layer only)."""
+        from msg_conversions.detections import detection_from_object
+        from tgsformer_core.errors import InputError
+
+        point = None
+        if request.use_query_point:
+            q = request.query_point
+            point = (q.x, q.y, q.z)
+        try:
+            found = self.map_publisher.find_objects(request.class_name.strip(), point, float(request.radius_m), int(request.max_results))
+        except InputError as e:
+            response.success, response.message = False, str(e)
+            return response
+        stamp = self.get_clock().now().to_msg()
+        response.objects = [detection_from_object(o, stamp, self.cfg.map_frame) for o, _ in found]
+        response.distances_m = [float(d) for _, d in found]
+        response.success = True
+        response.message = f"{len(found)} object(s)" + (f" of class {request.class_name}" if request.class_name else "")
+        return response
 
     def _on_reset(self, request, response):
         with self._model_lock:
