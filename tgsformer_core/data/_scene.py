@@ -65,6 +65,9 @@ class BoxSet:
         pattern: ``[B] int`` one of ``PATTERN_*``.
         pattern_scale: ``[B]`` pattern period, metres.
         phase: ``[B, 2]`` random pattern phases.
+        instance: ``[B] int64`` the placed item each box belongs to (one bed, one chair, one
+            picture: its parts share the number; shell boxes are -1). A ground-truth object is
+            one (instance, label) pair (:func:`tgsformer_core.evaluation.objects.gt_objects`).
     """
 
     center: np.ndarray
@@ -76,6 +79,11 @@ class BoxSet:
     pattern: np.ndarray
     pattern_scale: np.ndarray
     phase: np.ndarray
+    instance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.instance is None:
+            self.instance = np.full(len(self.center), -1, np.int64)
 
     def __len__(self) -> int:
         return int(self.center.shape[0])
@@ -97,6 +105,7 @@ class BoxSet:
             pattern=col("pattern", (), np.int64),
             pattern_scale=col("pattern_scale", ()),
             phase=col("phase", (2,)),
+            instance=np.array([it.get("instance", -1) for it in items], dtype=np.int64),
         )
 
     def corners(self, b: int) -> np.ndarray:
@@ -477,8 +486,14 @@ class _Placer:
             out.append(q)
         return out, rect
 
+    def add(self, parts) -> None:
+        """Append the parts of one placed item, tagged with a new instance number (draws nothing
+        from the generator)."""
+        n = 1 + max((it.get("instance", -1) for it in self.items), default=-1)
+        self.items.extend(dict(p, instance=n) for p in parts)
+
     def commit(self, parts, rect, footprint: bool = True) -> int:
-        self.items.extend(parts)
+        self.add(parts)
         if footprint:
             self.rects.append(rect)
             return len(self.rects) - 1
@@ -557,7 +572,7 @@ def _place_on_supports(placer: _Placer, rng, n: int) -> None:
         # axis-aligned placement inside the (AABB of the) support top, shrunk for rotated tops
         cx = rng.uniform(x0 + w / 2 + 0.05, x1 - w / 2 - 0.05)
         cy = rng.uniform(y0 + d / 2 + 0.05, y1 - d / 2 - 0.05)
-        placer.items.append(_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))})
+        placer.add([_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))}])
 
 
 def _place_floor_clutter(placer: _Placer, rng, n: int) -> None:
@@ -823,14 +838,14 @@ def build_room(
             if not _in_voids(*((rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2), voids) and not any(
                 w_.wall in (0, 1, 2, 3) for w_ in windows if _rect_hits_window(rect, w_, lo, hi)
             ):
-                placer.items.extend(wparts)
+                placer.add(wparts)
                 break
     for _ in range(int(rng.integers(0, 3))):  # pendants from the ceiling, seen when looking up
         xy = np.array([rng.uniform(lo[0] + 0.5, hi[0] - 0.5), rng.uniform(lo[1] + 0.5, hi[1] - 0.5)])
         if _in_voids(xy[0], xy[1], voids):
             continue
         wparts, _ = placer._world(_ceiling_lamp(rng, H), xy, 0.0, (-0.18, -0.18, 0.18, 0.18))
-        placer.items.extend(wparts)
+        placer.add(wparts)
     _place_on_supports(placer, rng, int(rng.integers(2, 8)))
     _place_floor_clutter(placer, rng, int(rng.integers(2, 9)))
 

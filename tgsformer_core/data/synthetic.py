@@ -199,14 +199,10 @@ def _dump(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
-    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
-    count of occupied target voxels) for the split lists."""
-    out_dir = Path(out_dir)
-    occ_root = out_dir / "occscannet"
-    emb_root = out_dir / "scene_occ"
-    name = scene_name(split, index)
-    phase = embodied_phase(split)
+def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, np.random.Generator]:
+    """The room of scene ``(seed, split, index)`` and its generator, positioned where
+    :func:`generate_scene` goes on drawing from it (camera path, renders). The room's boxes carry
+    their instance numbers (``room.boxes.instance``): the ground-truth objects."""
     rng = scene_rng(seed, split, index)
     shapes = tuple(cfg.room_shapes)
     if len(shapes) == 1:
@@ -216,7 +212,19 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
         if w.shape != (len(shapes),):
             raise InputError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
-    room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape)
+    return build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape), rng
+
+
+def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
+    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
+    count of occupied target voxels) for the split lists."""
+    out_dir = Path(out_dir)
+    occ_root = out_dir / "occscannet"
+    emb_root = out_dir / "scene_occ"
+    name = scene_name(split, index)
+    phase = embodied_phase(split)
+    room, rng = scene_room(split, index, seed, cfg)
+    shape = room.shape
     poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)

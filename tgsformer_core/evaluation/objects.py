@@ -1,0 +1,295 @@
+"""Object-level evaluation on synthetic rooms: the object layer against the generator's instances.
+
+Ground truth (:func:`gt_objects`): one object per (placed item, class) of the room's furniture
+boxes (``BoxSet.instance``; a desk with a monitor is a table and a tvs), made of the global
+ground-truth voxels of that class whose centre lies in one of that item's boxes of that class.
+Its centroid and gravity-aligned box come from those voxels with the same
+:func:`~tgsformer_core.mapping.objects.oriented_box` the predictions use. An object counts
+(*valid*) when at least :data:`MIN_OBSERVED_FRACTION` of its voxels were observed
+(``mask_in_global`` of a processed frame) and it has at least ``min_voxels`` voxels; a
+prediction that matches only a non-valid object is ignored (neither TP nor FP).
+
+Prediction (embodied protocol, as ``tgsformer eval``): each scene streamed through
+``model.step`` with a fresh memory; after every frame the changed primitives re-splat the
+block map (:class:`~tgsformer_core.mapping.block_map.BlockMap`) and the object layer is updated
+from the changed blocks, exactly as the node does. The final objects are scored:
+
+- per class, greedy one-to-one matching (closest first) of predictions to valid objects of the
+  same class at centroid distance <= 0.3 m, and separately at 3-D box IoU >= 0.25;
+  precision = TP / (TP + FP), recall = TP / (TP + FN);
+- id switches: after every frame each valid object is matched (0.3 m rule) to the current
+  objects; a switch is a frame where it is matched to another id than the last time it was matched.
+
+``python -m tgsformer_core.evaluation.objects --data D [--data D2 ...]`` prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tgsformer_core.classes import CLASS_NAMES
+from tgsformer_core.mapping.objects import OBJECT_CLASSES, OBJECT_LABELS, ObjectConfig, box_corners, oriented_box
+
+CENTROID_TOL_M = 0.3
+IOU_MIN = 0.25
+MIN_OBSERVED_FRACTION = 0.5
+
+
+@dataclass
+class GTObject:
+    instance: int
+    label: int
+    centroid_m: np.ndarray  # [3]
+    center_m: np.ndarray  # [3]
+    size_m: np.ndarray  # [3]
+    yaw_rad: float
+    n_voxels: int
+    voxel_index: np.ndarray  # [M, 3] int64 global-grid indices of its voxels
+
+    @property
+    def class_name(self) -> str:
+        return CLASS_NAMES[self.label]
+
+
+def gt_objects(room, global_labels: np.ndarray, origin_m: np.ndarray, voxel_size_m: float) -> list[GTObject]:
+    """Ground-truth objects of ``room`` on its global grid (``global_labels: [X, Y, Z]``)."""
+    boxes = room.boxes
+    out = []
+    dims = np.array(global_labels.shape)
+    for inst in np.unique(boxes.instance).tolist():
+        if inst < 0:
+            continue
+        for lab in np.unique(boxes.label[boxes.instance == inst]).tolist():
+            if lab not in OBJECT_LABELS:
+                continue
+            sel: list[np.ndarray] = []
+            for b in np.nonzero((boxes.instance == inst) & (boxes.label == lab))[0].tolist():
+                c = boxes.corners(b)
+                lo = np.clip(np.floor((c.min(0) - origin_m) / voxel_size_m).astype(int), 0, dims)
+                hi = np.clip(np.ceil((c.max(0) - origin_m) / voxel_size_m).astype(int) + 1, 0, dims)
+                if (hi <= lo).any():
+                    continue
+                g = np.stack(np.meshgrid(*[np.arange(a, z) for a, z in zip(lo, hi)], indexing="ij"), -1).reshape(-1, 3)
+                p = origin_m + (g + 0.5) * voxel_size_m - boxes.center[b]
+                cs, sn = math.cos(boxes.yaw[b]), math.sin(boxes.yaw[b])
+                u, w = p[:, 0] * cs + p[:, 1] * sn, -p[:, 0] * sn + p[:, 1] * cs
+                inside = (np.abs(u) <= boxes.half[b, 0]) & (np.abs(w) <= boxes.half[b, 1]) & (np.abs(p[:, 2]) <= boxes.half[b, 2])
+                g = g[inside]
+                sel.append(g[global_labels[g[:, 0], g[:, 1], g[:, 2]] == lab])
+            if not sel:
+                continue
+            g = np.unique(np.concatenate(sel), axis=0)
+            if len(g) == 0:
+                continue
+            centers = origin_m + (g + 0.5) * voxel_size_m
+            center, size, yaw = oriented_box(centers, voxel_size_m)
+            out.append(GTObject(int(inst), int(lab), centers.mean(0), center, size, yaw, len(g), g))
+    return out
+
+
+# -- box IoU ------------------------------------------------------------------------------------
+def _clip(poly: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman: the part of convex ``poly`` left of the directed edge a -> b."""
+    if len(poly) == 0:
+        return poly
+    side = (b[0] - a[0]) * (poly[:, 1] - a[1]) - (b[1] - a[1]) * (poly[:, 0] - a[0])
+    out = []
+    for i in range(len(poly)):
+        j = (i + 1) % len(poly)
+        if side[i] >= 0:
+            out.append(poly[i])
+        if (side[i] >= 0) != (side[j] >= 0):
+            t = side[i] / (side[i] - side[j])
+            out.append(poly[i] + t * (poly[j] - poly[i]))
+    return np.array(out).reshape(-1, 2)
+
+
+def _area(poly: np.ndarray) -> float:
+    if len(poly) < 3:
+        return 0.0
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def box_iou(c1, s1, y1: float, c2, s2, y2: float) -> float:
+    """3-D IoU of two gravity-aligned boxes (centre, size, yaw)."""
+    r1 = box_corners(np.asarray(c1), np.asarray(s1), y1)[[0, 4, 6, 2], :2]  # counter-clockwise footprint
+    r2 = box_corners(np.asarray(c2), np.asarray(s2), y2)[[0, 4, 6, 2], :2]
+    inter = r1
+    for i in range(4):
+        inter = _clip(inter, r2[i], r2[(i + 1) % 4])
+    dz = min(c1[2] + s1[2] / 2, c2[2] + s2[2] / 2) - max(c1[2] - s1[2] / 2, c2[2] - s2[2] / 2)
+    vi = _area(inter) * max(0.0, dz)
+    v1, v2 = float(np.prod(s1)), float(np.prod(s2))
+    return vi / (v1 + v2 - vi) if vi > 0 else 0.0
+
+
+# -- matching -----------------------------------------------------------------------------------
+def _match(preds, gts, score) -> list[tuple[int, int]]:
+    """Greedy one-to-one matching of same-class pairs whose ``score(p, g)`` (lower = better) is
+    not None, best first: ``[(pred index, gt index)]``."""
+    cand = []
+    for i, p in enumerate(preds):
+        for j, g in enumerate(gts):
+            if p.label == g.label:
+                s = score(p, g)
+                if s is not None:
+                    cand.append((s, i, j))
+    used_p, used_g, out = set(), set(), []
+    for _, i, j in sorted(cand):
+        if i not in used_p and j not in used_g:
+            used_p.add(i)
+            used_g.add(j)
+            out.append((i, j))
+    return out
+
+
+def _dist(p, g):
+    d = float(np.linalg.norm(p.centroid_m - g.centroid_m))
+    return d if d <= CENTROID_TOL_M else None
+
+
+def _iou(p, g):
+    v = box_iou(p.center_m, p.size_m, p.yaw_rad, g.center_m, g.size_m, g.yaw_rad)
+    return -v if v >= IOU_MIN else None
+
+
+@dataclass
+class Counts:
+    tp: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
+    fp: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
+    fn: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
+
+    def add(self, preds, valid, invalid, score) -> None:
+        m = _match(preds, valid, score)
+        matched = {i for i, _ in m}
+        ignored = {i for i, _ in _match([p for k, p in enumerate(preds) if k not in matched], invalid, score)}
+        rest = [k for k in range(len(preds)) if k not in matched]
+        ignored_idx = {rest[i] for i in ignored}
+        for i, _ in m:
+            self.tp[preds[i].class_name] += 1
+        for k, p in enumerate(preds):
+            if k not in matched and k not in ignored_idx:
+                self.fp[p.class_name] += 1
+        got = {j for _, j in m}
+        for j, g in enumerate(valid):
+            if j not in got:
+                self.fn[g.class_name] += 1
+
+    def table(self) -> dict:
+        out = {}
+        for c in OBJECT_CLASSES:
+            tp, fp, fn = self.tp[c], self.fp[c], self.fn[c]
+            out[c] = {"tp": tp, "fp": fp, "fn": fn, "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
+        return out
+
+
+def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int | None = None, cfg: ObjectConfig | None = None, progress: bool = True) -> dict:
+    """Run the object evaluation on the val scenes of a generated dataset (module docstring)."""
+    import torch
+
+    from tgsformer_core.data.embodied import EmbodiedScanNetDataset
+    from tgsformer_core.data.occscannet import frame_from_batch
+    from tgsformer_core.data.synthetic import SyntheticConfig, scene_room
+    from tgsformer_core.mapping.block_map import BlockMap
+    from tgsformer_core.mapping.objects import ObjectLayer
+    from tgsformer_core.models.checkpoint import load_checkpoint, shipped_checkpoint
+
+    cfg = cfg or ObjectConfig()
+    meta = json.loads((Path(data) / "synthetic_config.json").read_text())
+    scfg = SyntheticConfig(**meta["config"])
+    model, _ = load_checkpoint(checkpoint or shipped_checkpoint(), device="cpu")
+    model.eval()
+    ds = EmbodiedScanNetDataset(data, split="val", image_hw=tuple(model.cfg.image_hw))
+    n = len(ds) if max_scenes is None else min(max_scenes, len(ds))
+    by_dist, by_iou = Counts(), Counts()
+    switches, valid_total, scenes, update_ms = 0, 0, [], []
+    t0 = time.perf_counter()
+    for si in range(n):
+        scene = ds[si]
+        index = int(scene["scene"][5:9]) - 9000
+        room, _ = scene_room("val", index, int(meta["seed"]), scfg)
+        labels = scene["global_labels"].numpy()
+        origin = scene["global_origin"].numpy().astype(np.float64)
+        v = float(scene["voxel_size_m"])
+        gts = gt_objects(room, labels, origin, v)
+        observed = np.zeros(labels.shape, bool)
+        for fr in scene["frames"]:
+            observed |= fr["mask_in_global"].numpy().astype(bool)
+        frac = [float(observed[g.voxel_index[:, 0], g.voxel_index[:, 1], g.voxel_index[:, 2]].mean()) for g in gts]
+        valid = [g for g, f in zip(gts, frac) if f >= MIN_OBSERVED_FRACTION and g.n_voxels >= cfg.min_voxels]
+        invalid = [g for g, f in zip(gts, frac) if not (f >= MIN_OBSERVED_FRACTION and g.n_voxels >= cfg.min_voxels)]
+        memory = model.new_memory()
+        memory.track_changes()
+        bm = BlockMap(v)
+        layer = ObjectLayer(cfg)
+        last_id: dict[int, int] = {}
+        sw = 0
+        with torch.no_grad():
+            for t, fr in enumerate(scene["frames"]):
+                batch = {k: (x[None] if isinstance(x, torch.Tensor) else [x]) for k, x in fr.items()}
+                model.step(frame_from_batch(batch), memory, None)
+                bm.update(memory.drain_changes(), memory.query_box)
+                t1 = time.perf_counter()
+                layer.update(bm, bm.take_changed(), t)
+                update_ms.append((time.perf_counter() - t1) * 1e3)
+                objs = layer.objects()
+                for i, j in _match(objs, valid, _dist):
+                    key = id(valid[j])
+                    if key in last_id and last_id[key] != objs[i].id:
+                        sw += 1
+                    last_id[key] = objs[i].id
+        objs = layer.objects()
+        by_dist.add(objs, valid, invalid, _dist)
+        by_iou.add(objs, valid, invalid, _iou)
+        switches += sw
+        valid_total += len(valid)
+        scenes.append({"scene": scene["scene"], "shape": room.shape, "gt_objects": len(gts), "valid": len(valid), "predicted": len(objs), "id_switches": sw})
+        if progress:
+            print(f"  {scene['scene']} ({room.shape}): {len(valid)} valid GT objects of {len(gts)}, {len(objs)} predicted, {sw} id switches", file=sys.stderr, flush=True)
+    return {
+        "data": str(data), "scenes": scenes, "centroid_0.3m": by_dist.table(), "iou_0.25": by_iou.table(),
+        "id_switches": switches, "valid_gt_objects": valid_total, "object_config": cfg.__dict__, "seconds": round(time.perf_counter() - t0, 1),
+        "update_ms_mean": round(float(np.mean(update_ms)), 2) if update_ms else 0.0,
+    }  # fmt: skip
+
+
+def format_object_table(res: dict, title: str) -> str:
+    def f(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    lines = [f"{title}: {len(res['scenes'])} scenes, {res['valid_gt_objects']} valid GT objects, {res['id_switches']} id switches", "",
+             "| class | P @0.3 m | R @0.3 m | TP / FP / FN @0.3 m | P @IoU0.25 | R @IoU0.25 | TP / FP / FN @IoU0.25 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for c in OBJECT_CLASSES:
+        a, b = res["centroid_0.3m"][c], res["iou_0.25"][c]
+        lines.append(f"| {c} | {f(a['precision'])} | {f(a['recall'])} | {a['tp']} / {a['fp']} / {a['fn']} | {f(b['precision'])} | {f(b['recall'])} | {b['tp']} / {b['fp']} / {b['fn']} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tgsformer_core.evaluation.objects", description="Object-level evaluation on generated synthetic val scenes.")
+    p.add_argument("--data", type=Path, action="append", required=True, help="a generated dataset (tgsformer generate); repeat for several")
+    p.add_argument("--checkpoint", default=None, help="default: the shipped tiny model")
+    p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = p.parse_args(argv)
+    results = []
+    for d in args.data:
+        r = evaluate_objects(d, args.checkpoint, args.max_scenes)
+        results.append(r)
+        print(format_object_table(r, str(d)) + "\n")
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
