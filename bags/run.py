@@ -403,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a Rerun file of the run")
     p.add_argument("--save-map", default=None, metavar="FILE.safetensors", help="write the final Gaussian memory")
     p.add_argument("--json", default=None, help="write the summary as JSON here")
+    p.add_argument("--objects", default=None, metavar="FILE.json", help="write the objects of the final map here (as 'tgsformer objects --json'; also logged to --rerun)")
     p.add_argument("--threads", type=int, default=0, help="torch / OpenMP threads (0 = OMP_NUM_THREADS, else 1: fastest beside a busy process; see README)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     return p
@@ -433,6 +434,14 @@ def main(argv: list[str] | None = None) -> int:
             args.bag, pipeline=pipeline, max_frames=args.max_frames, visualizer=viz, progress=args.progress,
             image_topic=args.image_topic, depth_topic=args.depth_topic or None, info_topic=args.info_topic, pose_topic=args.pose_topic,
         )  # fmt: skip
+        objs = None
+        if args.objects:
+            from tgsformer_core.mapping.objects import objects_json
+
+            objs = pipeline.map_objects()
+            Path(args.objects).write_text(objects_json(objs))
+            if viz is not None:
+                viz.log_objects(objs)
     except (BagError, FileNotFoundError, ValueError) as e:
         print(f"tgsformer run: {e}", file=sys.stderr)
         return 2
@@ -442,6 +451,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.save_map:
         pipeline.save_map(args.save_map)
     summary = report.summary()
+    if objs is not None:
+        summary["objects"] = len(objs)
     summary.update(thread_settings())
     if report.metrics is not None:
         print(format_table(report.metrics, "embodied protocol (final map)"))

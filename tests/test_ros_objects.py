@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from _objects_fixtures import which_box, write_object_map
 from _ros_fixtures import spun_node, wait_for
 from test_ros_interfaces import DETECTION3DARRAY_HASH
 from test_ros_map_scale import REMAP, start_node, stop_node
@@ -21,9 +22,6 @@ from test_ros_map_scale import REMAP, start_node, stop_node
 pytestmark = pytest.mark.ros
 
 NAME = "obj_mapper"
-SOFA_A = ((1.0, 1.0, 0.04), (2.6, 1.8, 0.8))
-SOFA_B = ((4.0, 3.0, 0.04), (5.6, 3.8, 0.8))
-CHAIR = ((2.0, 4.0, 0.04), (2.4, 4.4, 0.9))
 FAR_M = 60.0
 
 
@@ -33,31 +31,10 @@ def domain():
     return os.environ["ROS_DOMAIN_ID"]
 
 
-def _blob(lo, hi, cls: str, feature_dim: int):
-    import torch
-
-    from tgsformer_core.classes import CLASS_NAMES
-    from tgsformer_core.geometry.gaussians import GaussianSet
-
-    g = np.stack(np.meshgrid(*[np.arange(a, b, 0.08) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(-1, 3)
-    n = len(g)
-    logits = torch.full((n, 11), -4.0)
-    logits[:, CLASS_NAMES.index(cls) - 1] = 6.0
-    return GaussianSet(
-        torch.tensor(g, dtype=torch.float32), torch.full((n, 3), 0.05), torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1), torch.full((n,), 0.99), logits, torch.zeros(n, feature_dim)
-    )
-
-
 @pytest.fixture(scope="module")
 def saved_map(tmp_path_factory):
-    from tgsformer_core.geometry.gaussians import GaussianSet
-    from tgsformer_core.runtime.pipeline import MappingPipeline
-
     root = tmp_path_factory.mktemp("objects")
-    p = MappingPipeline.from_checkpoint()
-    d = p.memory.feature_dim
-    p.memory.insert(GaussianSet.cat([_blob(*SOFA_A, "sofa", d), _blob(*SOFA_B, "sofa", d), _blob(*CHAIR, "chair", d)]))
-    p.save_map(root / "map.safetensors")
+    write_object_map(root / "map.safetensors")
     return root
 
 
@@ -91,10 +68,9 @@ def _by_box(arr) -> dict[str, tuple[str, str]]:
     """Which crafted object each detection is (by centroid): ``{"sofa_a": (id, class), ...}``."""
     out = {}
     for d in arr.detections:
-        c = _centroid(d)
-        for name, (lo, hi) in (("sofa_a", SOFA_A), ("sofa_b", SOFA_B), ("chair", CHAIR)):
-            if all(lo[i] - 0.1 <= c[i] <= hi[i] + 0.1 for i in range(3)):
-                out[name] = (d.id, d.results[0].hypothesis.class_id)
+        name = which_box(_centroid(d))
+        if name is not None:
+            out[name] = (d.id, d.results[0].hypothesis.class_id)
     return out
 
 

@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "play": ("bags.play", "replay a bag through rclpy (raw CDR) with /clock"),
     "record": ("bags.record", "record topics to an MCAP bag"),
     "run": ("bags.run", "run the mapper pipeline straight from a bag, without DDS (deterministic)"),
+    "objects": ("tgsformer_ros.objects_cli", "list the objects (instances, boxes, ids) of a saved map (--json)"),
     "train": ("tgsformer_core.training.train", "train stage 1 (monocular) or stage 2 (embodied); torchrun-ready"),
     "eval": ("tgsformer_core.evaluation.evaluate", "evaluate with the local and embodied protocols; torchrun-ready"),
     "bench": ("tgsformer_ros.bench", "run the benchmark scripts and print their tables"),

@@ -282,6 +282,13 @@ def box_corners(center_m: np.ndarray, size_m: np.ndarray, yaw_rad: float) -> np.
     return np.stack([c * s[:, 0] - si * s[:, 1], si * s[:, 0] + c * s[:, 1], s[:, 2]], 1) + center_m
 
 
+def objects_json(objects: Iterable[MapObject]) -> str:
+    """``{"objects": [...]}`` JSON text of ``objects`` (:meth:`MapObject.to_dict` each)."""
+    import json
+
+    return json.dumps({"objects": [o.to_dict() for o in objects]}, indent=2) + "\n"
+
+
 # -- the layer ----------------------------------------------------------------------------------
 class ObjectLayer:
     """Objects of a :class:`~tgsformer_core.mapping.block_map.BlockMap`, kept up to date from its

@@ -332,6 +332,17 @@ class MappingPipeline:
         c, lab, conf = self.block_map.occupied(self.min_confidence)
         return c, lab, conf, None
 
+    def map_objects(self, cfg=None, stamp_ns: int = 0) -> list:
+        """The objects of the whole global map (:class:`~tgsformer_core.mapping.objects.MapObject`
+        list by id; thresholds ``cfg``: an ``ObjectConfig``, default its defaults): the block map
+        brought up to date, then one full pass of a fresh object layer."""
+        from tgsformer_core.mapping.objects import ObjectLayer
+
+        self.map_apply(self.map_prepare())
+        layer = ObjectLayer(cfg)
+        layer.rebuild(self.block_map, stamp_ns)
+        return layer.objects()
+
     def map_voxels(self, mode: str = "splat") -> MapVoxels:
         """The global map as occupied voxels: ``splat`` = the memory splatted on the local
         voxel lattice (:meth:`global_map`); ``primitives`` = one voxel per stored Gaussian with

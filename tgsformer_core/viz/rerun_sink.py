@@ -68,6 +68,7 @@ DEPTH = "world/camera/depth"
 GAUSSIANS = "world/gaussians"
 LOCAL_OCCUPANCY = "world/local_occupancy"
 MAP = "world/map"
+OBJECTS = "world/objects"
 METRICS = "metrics"
 TEXT_LOG = "log"
 
@@ -421,6 +422,29 @@ class RerunVisualizer:
             c, lab = c[idx], lab[idx]
         self._apply_time()
         self.rec.log(MAP, rr.Boxes3D(centers=c, half_sizes=[[half] * 3], class_ids=lab, fill_mode="solid"))
+
+    def log_objects(self, objects: Any) -> None:
+        """Objects of the object layer (``MapObject`` list) as oriented boxes under
+        ``world/objects``, class-coloured, labelled ``"<class> #<id> <score>"``."""
+        import math
+
+        rr = self._rr
+        objs = list(objects)
+        self._apply_time()
+        if not objs:
+            self.rec.log(OBJECTS, rr.Clear(recursive=False))
+            return
+        self.rec.log(
+            OBJECTS,
+            rr.Boxes3D(
+                centers=[o.center_m.tolist() for o in objs],
+                half_sizes=[(o.size_m / 2).tolist() for o in objs],
+                quaternions=[rr.Quaternion(xyzw=[0.0, 0.0, math.sin(o.yaw_rad / 2), math.cos(o.yaw_rad / 2)]) for o in objs],
+                class_ids=[int(o.label) for o in objs],
+                labels=[f"{o.class_name} #{o.id} {o.mean_probability:.2f}" for o in objs],
+                show_labels=True,
+            ),
+        )
 
     def _voxels(self, centers: Any, labels: Any, voxel_size_m: float | None):
         c = _float_array("centers", centers, (None, 3))
