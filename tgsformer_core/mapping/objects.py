@@ -131,28 +131,35 @@ class _Component:
 
 
 @dataclass
-class UpdateStats:
-    """What one :meth:`ObjectLayer.update` did (counts) and cost."""
+class ObjectEvents:
+    """Object events: new ids, vanished ids, merges (ids retired into another), splits (new ids
+    split off an old one)."""
+
+    created: int = 0
+    removed: int = 0
+    merges: int = 0
+    splits: int = 0
+
+    def add(self, other: ObjectEvents) -> None:
+        for name in ("created", "removed", "merges", "splits"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+
+@dataclass
+class UpdateStats(ObjectEvents):
+    """What one :meth:`ObjectLayer.update` did."""
 
     changed_blocks: int = 0
     affected_components: int = 0
     relabelled_voxels: int = 0
-    created: int = 0
-    removed: int = 0
-    merges: int = 0
-    splits: int = 0
     reported_changed: bool = False
 
 
 @dataclass
-class ObjectCounters:
+class ObjectCounters(ObjectEvents):
     """Totals since the layer was made (or reset)."""
 
     updates: int = 0
-    created: int = 0
-    removed: int = 0
-    merges: int = 0
-    splits: int = 0
 
 
 # -- stateless functions ------------------------------------------------------------------------
@@ -474,8 +481,7 @@ class ObjectLayer:
         st.reported_changed = reported_before != reported_after
         if st.reported_changed:
             self.version += 1
-        for name in ("created", "removed", "merges", "splits"):
-            setattr(self.counters, name, getattr(self.counters, name) + getattr(st, name))
+        self.counters.add(st)
         return st
 
     def rebuild(self, bm, stamp_ns: int = 0) -> UpdateStats:
