@@ -64,6 +64,12 @@ INTERFACE_DOCS: dict[tuple[str, str], tuple[str, str]] = {
         "with `~/map`, while `publish_projected_map` (default on)",
         "2D occupancy for Nav2 (occupied / free / unknown) in `map_frame`",
     ),
+    ("pub", "~/objects"): (
+        "vision_msgs and tgsformer_interfaces importable (`make venv` builds both); with `~/map` when the objects changed, while `publish_objects`",
+        "vision_msgs/Detection3DArray: one detection per object (class name, mean probability, oriented box, stable id); see docs/objects.md",
+    ),
+    ("pub", "~/object_markers"): ("with `~/objects`", "a box and a text label per object (marker id = object id), DELETE for vanished objects"),
+    ("srv", "~/find_objects"): ("vision_msgs and tgsformer_interfaces importable", "objects of a class, optionally within a radius of a point, nearest first (tgsformer_interfaces/FindObjects)"),
     ("pub", "~/projected_map_updates"): ("with `~/projected_map`", "the window of `~/projected_map` that changed since the last publish"),
     ("pub", "~/gaussians"): ("from the first time `publish_gaussians` is on", "ellipsoids of the current frame's Gaussians"),
     ("srv", "~/reset"): ("always", "clear the map, the 2D free space, the pose gate and the diagnostics window, then publish the empty map"),
