@@ -179,8 +179,8 @@ MAP_PUB = '        self.pub_map = self.create_publisher(PointCloud2, "~/map", LA
     [
         pytest.param(  # a topic in the code without its row in INTERFACE_DOCS
             MAP_PUB,
-            MAP_PUB + '        self.pub_objects = self.create_publisher(MarkerArray, "~/objects", LATCHED)\n',
-            r"INTERFACE_DOCS.*pub '~/objects' \(tgsformer_ros/mapper.py:\d+\)",
+            MAP_PUB + '        self.pub_objects = self.create_publisher(MarkerArray, "~/frobnicated", LATCHED)\n',
+            r"INTERFACE_DOCS.*pub '~/frobnicated' \(tgsformer_ros/mapper.py:\d+\)",
             id="new-topic",
         ),
         pytest.param(  # a row in INTERFACE_DOCS whose service the node no longer creates
