@@ -9,7 +9,7 @@ IFACES := tgsformer_ros/interfaces
 # the interface packages build_interfaces.py builds into the venv (tf2_msgs, vision_msgs, tgsformer_interfaces)
 IFACE_SRC := $(IFACES)/build_interfaces.py $(IFACES)/wheel_python_includes.cmake $(wildcard $(IFACES)/*/CMakeLists.txt $(IFACES)/*/package.xml $(IFACES)/*/msg/*.msg $(IFACES)/*/srv/*.srv)
 
-.PHONY: venv torch demo test bench lint check-lock clean
+.PHONY: venv torch demo test test-portable bench lint check-lock clean
 
 venv: $(STAMP)
 
@@ -44,6 +44,18 @@ demo: venv   # make demo TF=1: the camera pose from /tf + /tf_static instead of 
 
 test: venv
 	$(PY) -m pytest -q tests
+
+# The golden check and the numeric reference tests as a smaller x86_64 CPU computes them: torch's
+# ATen kernels without AVX2 / AVX-512, oneDNN at SSE4.1, MKL's reproducible SSE2 path, numpy
+# without its x86-64-v3 / v4 dispatch (and, for the golden check, torch's path instead of our C
+# kernels). A mismatch must be float rounding at a threshold (bags/golden_numerics.py). CI runs it.
+SMALL_CPU := ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=SSE41 MKL_CBWR=COMPATIBLE NPY_DISABLE_CPU_FEATURES="X86_V3 X86_V4" OMP_NUM_THREADS=1
+NUMERIC_TESTS := tests/test_golden_numerics.py tests/test_fast_paths.py tests/test_splat.py tests/test_cavf.py tests/test_native_kernels.py \
+	tests/test_gaussians.py tests/test_model_modules.py tests/test_block_map.py tests/test_memory.py tests/test_losses.py tests/test_metrics.py
+
+test-portable: venv
+	env $(SMALL_CPU) TGSFORMER_NATIVE=0 $(PY) -m bags.golden check
+	env $(SMALL_CPU) $(PY) -m pytest -q -p no:cacheprovider $(NUMERIC_TESTS)
 
 bench: venv
 	$(PY) benchmarks/bench_geometry.py

@@ -70,3 +70,19 @@ def test_doctor_text_names_problems(tmp_path):
     assert "dds profile none (Fast DDS defaults)" in out
     assert f"FASTDDS_DEFAULT_PROFILES_FILE={missing} does not exist" in out
     assert "ROS_DOMAIN_ID=300 is not a domain id" in out
+
+
+def test_doctor_names_the_cpu_isa_and_the_numerics_settings(tmp_path):
+    """The facts that decide float results (why a golden replay may differ in the last bits)."""
+    proc = run_doctor(tmp_path, "--json", ATEN_CPU_CAPABILITY="default", MKL_CBWR="COMPATIBLE")
+    assert proc.returncode == 0, proc.stderr
+    num = json.loads(proc.stdout)["numerics"]
+    flags = next((line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags")), None) if os.path.exists("/proc/cpuinfo") else None
+    if flags is not None:  # exactly the vector ISA flags the kernel reports
+        assert num["vector_isa"] == sorted(f for f in flags if f.startswith(("sse4", "avx", "fma", "f16c", "amx")))
+        assert ("avx512f" in num["vector_isa"]) == ("avx512f" in flags)
+    assert num["torch_cpu_capability"] == "DEFAULT"  # ATEN_CPU_CAPABILITY=default took effect in that process
+    assert num["env"]["ATEN_CPU_CAPABILITY"] == "default" and num["env"]["MKL_CBWR"] == "COMPATIBLE"
+    assert num["blas"] and num["torch"] == torch.__version__
+    text = run_doctor(tmp_path, ATEN_CPU_CAPABILITY="default").stdout
+    assert "vector ISA:" in text and "torch CPU kernels DEFAULT" in text and "ATEN_CPU_CAPABILITY=default" in text

@@ -1,7 +1,9 @@
 """``tgsformer doctor``: what a bug report needs to know about this installation.
 
 Prints Python, torch (version, CPU / CUDA build, the devices it sees), rclpy (version, ROS distro,
-the RMW implementation), whether tf2_msgs is importable and from where, and the DDS set-up the
+the RMW implementation), whether tf2_msgs is importable and from where, the numerics (the CPU's
+vector instruction sets, torch's CPU kernels and BLAS, the variables that change float results:
+``tgsformer_core.numerics``), and the DDS set-up the
 process would use (``RMW_IMPLEMENTATION``, ``ROS_DOMAIN_ID``, the Fast DDS profile files). ``--json``
 prints the same as one JSON object. Nothing here starts a node or touches the network.
 """
@@ -90,6 +92,16 @@ def native_info() -> dict[str, Any]:
     for kernel in (native.splat_grid_kernel, native.deformable_sample_kernel, native.max_last_dim_kernel):
         kernel()
     return {"enabled": native.native_enabled(), "cache": str(native.cache_dir()), "kernels": native.native_status()}
+
+
+def numerics_info() -> dict[str, Any]:
+    """What decides this machine's float results (two CPUs can differ in the last bits; the golden
+    check tolerates that only at thresholds: bags/golden_numerics.py)."""
+    try:
+        from tgsformer_core.numerics import machine_numerics
+    except Exception as err:  # noqa: BLE001 - an import failure is what the report must show
+        return {"error": f"{type(err).__name__}: {err}"}
+    return machine_numerics()
 
 
 def ros_distro(rclpy_version: str | None) -> tuple[str | None, str]:
@@ -192,6 +204,7 @@ def collect() -> dict[str, Any]:
         "numpy": _dist_version("numpy"),
         "torch": torch_info(),
         "native": native_info(),
+        "numerics": numerics_info(),
         "rclpy": rclpy_info(),
         "tf2": tf2_info(),
         "dds": dds_info(),
@@ -215,6 +228,13 @@ def format_text(r: dict[str, Any]) -> str:
     nat = r["native"]
     kernels = ", ".join(f"{k}: {v.split(' ')[0]}" for k, v in nat["kernels"].items()) or nat.get("error", "none")
     lines.append(f"native      {kernels} (cache {nat.get('cache')})")
+    num = r["numerics"]
+    if "error" in num:
+        lines.append(f"numerics    {num['error']}")
+    else:
+        env = " ".join(f"{k}={v}" for k, v in num["env"].items()) or "none set"
+        lines.append(f"cpu         {num['cpu']} ({num['machine']}), vector ISA: {' '.join(num['vector_isa']) or 'unknown'}")
+        lines.append(f"numerics    torch CPU kernels {num['torch_cpu_capability']}, BLAS {num['blas']}, {num['threads']} threads; variables: {env}")
     if ros["installed"] and "version" in ros:
         lines.append(f"rclpy       {ros['version']} distro={ros['distro']} (from {ros['distro_from']}) rmw={ros['rmw_implementation']} ({ros['location']})")
     else:
