@@ -9,6 +9,13 @@ e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. On this one room th
 release maps better on the embodied protocol (on the 10-room unseen split the two are within
 0.5 IoU / 0.1 mIoU), so these bounds tell the shipped model apart from 9d98537's and from a broken
 or mis-aligned checkpoint, not from the previous release.
+
+Across CPUs (issue 23) the same model and room give other numbers, because the network's
+voxel-key decisions flip where float rounding puts a coordinate on a voxel face
+(bags/golden_numerics.py): on an AMD EPYC (AVX2) this room measures 43.2 / 53.1 / 21.6 against the
+Xeon's (AVX-512) 43.3 / 52.8 / 21.5, and 43.2 / 53.1 / 21.6 again under ATEN_CPU_CAPABILITY=default,
+NPY_DISABLE_CPU_FEATURES=X86_V3 and MKL_CBWR=COMPATIBLE + ONEDNN_MAX_CPU_ISA=SSE41 (2026-12-18). The
+margins below (1.0-1.3 points) are at least 4x that spread.
 """
 
 from __future__ import annotations
