@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tgsformer_core.data._appearance import SWAPPED_PALETTE, instance_groups
+from tgsformer_core.data._appearance import SWAPPED_PALETTE, style_groups
 from tgsformer_core.data._formats import VOXEL_SIZE_M
 from tgsformer_core.data._scene import BED, CHAIR, FURNITURE, OBJECTS, SOFA, TABLE, TVS, WINDOW
 from tgsformer_core.data._voxelize import voxelize_room
@@ -29,7 +29,7 @@ def _instance_colours(rooms) -> tuple[np.ndarray, np.ndarray]:
     """``[I, 3]`` colour (``color_a``) and ``[I]`` label of every object-class style group."""
     X, Y = [], []
     for room, *_ in rooms:
-        for g in instance_groups(room.boxes):
+        for g in style_groups(room.boxes):
             label = int(room.boxes.label[g[0]])
             if label in OBJECT_CLASSES:
                 X.append(room.boxes.color_a[g[0]])
@@ -93,7 +93,7 @@ def _shape_stats(rooms) -> dict[str, dict[int, int]]:
     legs, round_, n_parts = dict.fromkeys((BED, SOFA, TABLE), 0), dict.fromkeys((BED, SOFA, TABLE), 0), {c: set() for c in (BED, SOFA, TABLE, CHAIR)}
     for room, *_ in rooms:
         b = room.boxes
-        for g in instance_groups(b):
+        for g in style_groups(b):
             label = int(b.label[g[0]])
             if label not in n_parts:
                 continue

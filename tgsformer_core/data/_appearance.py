@@ -5,7 +5,7 @@ Three rules (``SyntheticConfig.appearance``):
 * ``"class"`` (world v2): every instance keeps the colour its class palette gave it
   (``_scene._CLASS_BASE_COLORS``): colour alone identifies most classes.
 * ``"independent"`` (world v3, :func:`repaint_independent`): each style group (one instance, or a
-  matching set such as a dining table's chairs; ``BoxSet.instance``) is repainted, with
+  matching set such as a dining table's chairs; ``BoxSet.style_group``) is repainted, with
   probability ``share``, with a colour, a second colour, a texture pattern and a specularity drawn
   from one distribution for every class (:func:`random_style`); the others keep their class
   palette. The room's floor, walls and ceiling are repainted the same way (ceilings at half the
@@ -101,16 +101,16 @@ def _set_walls(room: Room, st: dict) -> None:
         _apply(room.boxes, np.flatnonzero(w), st | {"specular": 0.0})
 
 
-def instance_groups(boxes: BoxSet) -> list[np.ndarray]:
+def style_groups(boxes: BoxSet) -> list[np.ndarray]:
     """Indices of the boxes of each style group, in order of first appearance (WALL boxes excluded)."""
-    inst = np.where(boxes.label == WALL, -1, boxes.instance)
+    inst = np.where(boxes.label == WALL, -1, boxes.style_group)
     _, first = np.unique(inst, return_index=True)
     return [np.flatnonzero(inst == inst[i]) for i in sorted(first) if inst[i] >= 0]
 
 
 def repaint_independent(room: Room, rng: np.random.Generator, share: float) -> None:
     """World v3's rule (module docstring), in place; draws only from ``rng``."""
-    for idx in instance_groups(room.boxes):
+    for idx in style_groups(room.boxes):
         if rng.random() < share:
             _apply(room.boxes, idx, random_style(rng))
         elif rng.random() < 0.2:
@@ -129,7 +129,7 @@ def repaint_independent(room: Room, rng: np.random.Generator, share: float) -> N
 
 def repaint_swapped(room: Room, rng: np.random.Generator) -> None:
     """The ``unseen_appearance`` rule (module docstring), in place; draws only from ``rng``."""
-    for idx in instance_groups(room.boxes):
+    for idx in style_groups(room.boxes):
         label = int(room.boxes.label[idx[0]])
         if label in SWAPPED_PALETTE:
             _apply(room.boxes, idx, _class_style(rng, SWAPPED_PALETTE[label]))

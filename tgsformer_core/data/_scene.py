@@ -65,10 +65,14 @@ class BoxSet:
         pattern: ``[B] int`` one of ``PATTERN_*``.
         pattern_scale: ``[B]`` pattern period, metres.
         phase: ``[B, 2]`` random pattern phases.
+        instance: ``[B] int64`` the placed item each box belongs to (one bed, one chair, one
+            picture: its parts share the number; shell boxes are -1). A ground-truth object is
+            one (instance, label) pair (:func:`tgsformer_core.evaluation.objects.gt_objects`).
         specular: ``[B]`` strength of a Blinn-Phong highlight (0: matte, the v2 world).
         shininess: ``[B]`` Blinn-Phong exponent of that highlight.
-        instance: ``[B] int`` style group: parts drawn with one appearance (one piece of
-            furniture, or a matching set such as the chairs of a dining table) share it.
+        style_group: ``[B] int64`` parts drawn with one appearance share it (one piece of
+            furniture, a bed's mattress apart from its frame, or a matching set such as the chairs
+            of a dining table): the unit :mod:`._appearance` repaints.
     """
 
     center: np.ndarray
@@ -80,18 +84,21 @@ class BoxSet:
     pattern: np.ndarray
     pattern_scale: np.ndarray
     phase: np.ndarray
+    instance: np.ndarray | None = None
     specular: np.ndarray | None = None
     shininess: np.ndarray | None = None
-    instance: np.ndarray | None = None
+    style_group: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = int(self.center.shape[0])
+        if self.instance is None:
+            self.instance = np.full(n, -1, np.int64)
         if self.specular is None:
             self.specular = np.zeros(n)
         if self.shininess is None:
             self.shininess = np.full(n, 16.0)
-        if self.instance is None:
-            self.instance = np.arange(n, dtype=np.int64)
+        if self.style_group is None:
+            self.style_group = np.arange(n, dtype=np.int64)
 
     def __len__(self) -> int:
         return int(self.center.shape[0])
@@ -113,9 +120,10 @@ class BoxSet:
             pattern=col("pattern", (), np.int64),
             pattern_scale=col("pattern_scale", ()),
             phase=col("phase", (2,)),
+            instance=np.array([it.get("instance", -1) for it in items], dtype=np.int64),
             specular=col("specular", (), default=0.0),
             shininess=col("shininess", (), default=16.0),
-            instance=col("instance", (), np.int64, default=-1) if items and all("instance" in it for it in items) else None,
+            style_group=col("style_group", (), np.int64, default=-1) if items and all("style_group" in it for it in items) else None,
         )
 
     def corners(self, b: int) -> np.ndarray:
@@ -524,8 +532,14 @@ class _Placer:
             out.append(q)
         return out, rect
 
+    def add(self, parts) -> None:
+        """Append the parts of one placed item, tagged with a new instance number (draws nothing
+        from the generator)."""
+        n = 1 + max((it.get("instance", -1) for it in self.items), default=-1)
+        self.items.extend(dict(p, instance=n) for p in parts)
+
     def commit(self, parts, rect, footprint: bool = True) -> int:
-        self.items.extend(parts)
+        self.add(parts)
         if footprint:
             self.rects.append(rect)
             return len(self.rects) - 1
@@ -609,7 +623,7 @@ def _place_on_supports(placer: _Placer, rng, n: int, v3: bool = False) -> None:
                 continue
             c = np.array([rng.uniform(x0 + w / 2 + 0.05, x1 - w / 2 - 0.05), rng.uniform(y0 + d / 2 + 0.05, y1 - d / 2 - 0.05)])
             wparts, _ = placer._world(parts, c, float(rng.uniform(0, np.pi)), (-w / 2, -d / 2, w / 2, d / 2))
-            placer.items.extend(wparts)
+            placer.add(wparts)
             continue
         w, d, h = rng.uniform(0.08, 0.35), rng.uniform(0.08, 0.3), rng.uniform(0.05, 0.35)
         if x1 - x0 < w + 0.1 or y1 - y0 < d + 0.1:
@@ -617,7 +631,7 @@ def _place_on_supports(placer: _Placer, rng, n: int, v3: bool = False) -> None:
         # axis-aligned placement inside the (AABB of the) support top, shrunk for rotated tops
         cx = rng.uniform(x0 + w / 2 + 0.05, x1 - w / 2 - 0.05)
         cy = rng.uniform(y0 + d / 2 + 0.05, y1 - d / 2 - 0.05)
-        placer.items.append(_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))})
+        placer.add([_part((cx, cy, z + h / 2), (w / 2, d / 2, h / 2), OBJECTS, _class_style(rng, OBJECTS)) | {"yaw": float(rng.uniform(0, np.pi))}])
 
 
 def _place_floor_clutter(placer: _Placer, rng, n: int, v3: bool = False) -> None:
@@ -766,11 +780,12 @@ def _v3_makers() -> type:
     return _MakersV3
 
 
-def _assign_instances(items: list[dict]) -> None:
-    """``instance``: parts that share one drawn style (the same ``color_a`` array) form a group."""
+def _assign_style_groups(items: list[dict]) -> None:
+    """``style_group``: parts that share one drawn style (the same ``color_a`` array) form a group
+    (draws nothing from the generator)."""
     ids: dict[int, int] = {}
     for it in items:
-        it["instance"] = ids.setdefault(id(it["color_a"]), len(ids))
+        it["style_group"] = ids.setdefault(id(it["color_a"]), len(ids))
 
 
 def build_room(
@@ -940,20 +955,20 @@ def build_room(
             if not _in_voids(*((rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2), voids) and not any(
                 w_.wall in (0, 1, 2, 3) for w_ in windows if _rect_hits_window(rect, w_, lo, hi)
             ):
-                placer.items.extend(wparts)
+                placer.add(wparts)
                 break
     for _ in range(int(rng.integers(0, 3))):  # pendants from the ceiling, seen when looking up
         xy = np.array([rng.uniform(lo[0] + 0.5, hi[0] - 0.5), rng.uniform(lo[1] + 0.5, hi[1] - 0.5)])
         if _in_voids(xy[0], xy[1], voids):
             continue
         wparts, _ = placer._world(_ceiling_lamp(rng, H), xy, 0.0, (-0.18, -0.18, 0.18, 0.18))
-        placer.items.extend(wparts)
+        placer.add(wparts)
     _place_on_supports(placer, rng, int(rng.integers(2, 8)) + (int(rng.integers(2, 8)) if v3 else 0), v3)
     _place_floor_clutter(placer, rng, int(rng.integers(2, 9)), v3)
 
     for it in placer.items:
         it.setdefault("yaw", 0.0)
-    _assign_instances(placer.items)
+    _assign_style_groups(placer.items)
     boxes = BoxSet.from_list(placer.items)
     shell = _shell_boxes(rng, lo, hi, windows, wall_style, floor_style, ceil_style)
     n_lights = int(rng.integers(1, 4))

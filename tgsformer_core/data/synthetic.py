@@ -240,9 +240,11 @@ def _dump(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def draw_scene(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, list[np.ndarray], str, np.random.Generator]:
-    """The room, its ``frames_per_scene`` ``T_world_cam`` poses and floor plan of one scene, and the
-    scene's generator positioned after them (rendering draws on from it). No files written."""
+def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, np.random.Generator]:
+    """The room of scene ``(seed, split, index)`` and its generator, positioned where
+    :func:`generate_scene` goes on drawing from it (camera path, renders). The room's boxes carry
+    their instance numbers (``room.boxes.instance``): the ground-truth objects. The world's
+    appearance rule is applied (``cfg.appearance``)."""
     rng = scene_rng(seed, split, index)
     shapes = tuple(cfg.room_shapes)
     if len(shapes) == 1:
@@ -261,10 +263,17 @@ def draw_scene(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
         from tgsformer_core.data._appearance import repaint_swapped
 
         repaint_swapped(room, appearance_rng(seed, split, index))
+    return room, rng
+
+
+def draw_scene(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, list[np.ndarray], str, np.random.Generator]:
+    """The room, its ``frames_per_scene`` ``T_world_cam`` poses and floor plan of one scene, and the
+    scene's generator positioned after them (rendering draws on from it). No files written."""
+    room, rng = scene_room(split, index, seed, cfg)
     poses = camera_trajectory(
         room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights, roll_rad=cfg.camera_roll_rad
     )
-    return room, poses, shape, rng
+    return room, poses, room.shape, rng
 
 
 def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
