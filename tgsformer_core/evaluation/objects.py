@@ -6,7 +6,7 @@ ground-truth voxels of that class whose centre lies in one of that item's boxes 
 Its centroid and gravity-aligned box come from those voxels with the same
 :func:`~tgsformer_core.mapping.objects.oriented_box` the predictions use. An object counts
 (*valid*) when at least :data:`MIN_OBSERVED_FRACTION` of its voxels were observed
-(``mask_in_global`` of a processed frame) and it has at least ``min_voxels`` voxels; a
+(``mask_in_global`` of a processed frame) and it has at least :data:`GT_MIN_VOXELS` voxels; a
 prediction that matches only a non-valid object is ignored (neither TP nor FP).
 
 Prediction (embodied protocol, as ``tgsformer eval``): each scene streamed through
@@ -41,6 +41,9 @@ from tgsformer_core.mapping.objects import OBJECT_CLASSES, OBJECT_LABELS, Object
 CENTROID_TOL_M = 0.3
 IOU_MIN = 0.25
 MIN_OBSERVED_FRACTION = 0.5
+GT_MIN_VOXELS = 10
+"""A ground-truth object counts only with at least this many voxels (fixed: tuning the layer's
+``min_voxels`` must not change which objects count)."""
 
 
 @dataclass
@@ -192,27 +195,39 @@ class Counts:
         return out
 
 
-def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int | None = None, cfg: ObjectConfig | None = None, progress: bool = True) -> dict:
-    """Run the object evaluation on the val scenes of a generated dataset (module docstring)."""
+@dataclass
+class SceneRecord:
+    """One val scene streamed through the model: ground truth and, per frame, the content of the
+    blocks that changed (so the object layer can be replayed with any thresholds)."""
+
+    scene: str
+    shape: str
+    voxel_size_m: float
+    gts: list  # [GTObject]
+    observed_fraction: list  # [float] per GT object
+    frames: list  # per frame: {packed block key: Block or None (removed)}
+    global_labels: np.ndarray  # [X, Y, Z] ground-truth labels
+    origin_m: np.ndarray  # [3] world corner of the global grid
+
+
+def record_scenes(data: Path, checkpoint: str | None = None, max_scenes: int | None = None, progress: bool = True) -> list[SceneRecord]:
+    """Stream the val scenes of ``data`` through the model (embodied protocol, fresh memory per
+    scene) and record what the object layer is fed after every frame (module docstring)."""
     import torch
 
     from tgsformer_core.data.embodied import EmbodiedScanNetDataset
     from tgsformer_core.data.occscannet import frame_from_batch
     from tgsformer_core.data.synthetic import SyntheticConfig, scene_room
     from tgsformer_core.mapping.block_map import BlockMap
-    from tgsformer_core.mapping.objects import ObjectLayer
     from tgsformer_core.models.checkpoint import load_checkpoint, shipped_checkpoint
 
-    cfg = cfg or ObjectConfig()
     meta = json.loads((Path(data) / "synthetic_config.json").read_text())
     scfg = SyntheticConfig(**meta["config"])
     model, _ = load_checkpoint(checkpoint or shipped_checkpoint(), device="cpu")
     model.eval()
     ds = EmbodiedScanNetDataset(data, split="val", image_hw=tuple(model.cfg.image_hw))
     n = len(ds) if max_scenes is None else min(max_scenes, len(ds))
-    by_dist, by_iou = Counts(), Counts()
-    switches, valid_total, scenes, update_ms = 0, 0, [], []
-    t0 = time.perf_counter()
+    out = []
     for si in range(n):
         scene = ds[si]
         index = int(scene["scene"][5:9]) - 9000
@@ -225,41 +240,91 @@ def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int 
         for fr in scene["frames"]:
             observed |= fr["mask_in_global"].numpy().astype(bool)
         frac = [float(observed[g.voxel_index[:, 0], g.voxel_index[:, 1], g.voxel_index[:, 2]].mean()) for g in gts]
-        valid = [g for g, f in zip(gts, frac) if f >= MIN_OBSERVED_FRACTION and g.n_voxels >= cfg.min_voxels]
-        invalid = [g for g, f in zip(gts, frac) if not (f >= MIN_OBSERVED_FRACTION and g.n_voxels >= cfg.min_voxels)]
         memory = model.new_memory()
         memory.track_changes()
         bm = BlockMap(v)
-        layer = ObjectLayer(cfg)
-        last_id: dict[int, int] = {}
-        sw = 0
+        frames = []
         with torch.no_grad():
-            for t, fr in enumerate(scene["frames"]):
+            for fr in scene["frames"]:
                 batch = {k: (x[None] if isinstance(x, torch.Tensor) else [x]) for k, x in fr.items()}
                 model.step(frame_from_batch(batch), memory, None)
                 bm.update(memory.drain_changes(), memory.query_box)
-                t1 = time.perf_counter()
-                layer.update(bm, bm.take_changed(), t)
-                update_ms.append((time.perf_counter() - t1) * 1e3)
-                objs = layer.objects()
-                for i, j in _match(objs, valid, _dist):
-                    key = id(valid[j])
-                    if key in last_id and last_id[key] != objs[i].id:
-                        sw += 1
-                    last_id[key] = objs[i].id
+                frames.append({k: bm.blocks.get(k) for k in bm.take_changed()})
+        out.append(SceneRecord(scene["scene"], room.shape, v, gts, frac, frames, labels, origin))
+        if progress:
+            print(f"  recorded {scene['scene']} ({room.shape}): {len(frames)} frames, {len(gts)} GT objects", file=sys.stderr, flush=True)
+    return out
+
+
+def _valid_split(rec: SceneRecord) -> tuple[list, list]:
+    ok = [f >= MIN_OBSERVED_FRACTION and g.n_voxels >= GT_MIN_VOXELS for g, f in zip(rec.gts, rec.observed_fraction)]
+    return [g for g, k in zip(rec.gts, ok) if k], [g for g, k in zip(rec.gts, ok) if not k]
+
+
+def replay_scene(rec: SceneRecord, cfg: ObjectConfig, on_frame=None):
+    """Feed ``rec``'s frames to a fresh object layer as the node does (one incremental update per
+    frame); ``on_frame(layer, t)`` after each. Returns ``(layer, block map, update ms per frame)``."""
+    from tgsformer_core.mapping.block_map import BlockMap
+    from tgsformer_core.mapping.objects import ObjectLayer
+
+    bm = BlockMap(rec.voxel_size_m)
+    layer = ObjectLayer(cfg)
+    ms = []
+    for t, changed in enumerate(rec.frames):
+        for k, b in changed.items():
+            if b is None:
+                bm.blocks.pop(k, None)
+            else:
+                bm.blocks[k] = b
+        t1 = time.perf_counter()
+        layer.update(bm, list(changed), t)
+        ms.append((time.perf_counter() - t1) * 1e3)
+        if on_frame is not None:
+            on_frame(layer, t)
+    return layer, bm, ms
+
+
+def score_records(records: list[SceneRecord], cfg: ObjectConfig | None = None, data: str = "", progress: bool = True) -> dict:
+    """Replay every recorded scene with ``cfg`` and score the final objects (module docstring)."""
+    cfg = cfg or ObjectConfig()
+    by_dist, by_iou = Counts(), Counts()
+    switches, valid_total, scenes, update_ms = 0, 0, [], []
+    t0 = time.perf_counter()
+    for rec in records:
+        valid, invalid = _valid_split(rec)
+        last_id: dict[int, int] = {}
+        sw = [0]
+
+        def on_frame(layer, t, valid=valid, last_id=last_id, sw=sw):
+            objs = layer.objects()
+            for i, j in _match(objs, valid, _dist):
+                if j in last_id and last_id[j] != objs[i].id:
+                    sw[0] += 1
+                last_id[j] = objs[i].id
+
+        layer, _, ms = replay_scene(rec, cfg, on_frame)
+        update_ms += ms
         objs = layer.objects()
         by_dist.add(objs, valid, invalid, _dist)
         by_iou.add(objs, valid, invalid, _iou)
-        switches += sw
+        switches += sw[0]
         valid_total += len(valid)
-        scenes.append({"scene": scene["scene"], "shape": room.shape, "gt_objects": len(gts), "valid": len(valid), "predicted": len(objs), "id_switches": sw})
+        scenes.append({"scene": rec.scene, "shape": rec.shape, "gt_objects": len(rec.gts), "valid": len(valid), "predicted": len(objs), "id_switches": sw[0]})
         if progress:
-            print(f"  {scene['scene']} ({room.shape}): {len(valid)} valid GT objects of {len(gts)}, {len(objs)} predicted, {sw} id switches", file=sys.stderr, flush=True)
+            print(f"  {rec.scene} ({rec.shape}): {len(valid)} valid GT objects of {len(rec.gts)}, {len(objs)} predicted, {sw[0]} id switches", file=sys.stderr, flush=True)
     return {
         "data": str(data), "scenes": scenes, "centroid_0.3m": by_dist.table(), "iou_0.25": by_iou.table(),
-        "id_switches": switches, "valid_gt_objects": valid_total, "object_config": cfg.__dict__, "seconds": round(time.perf_counter() - t0, 1),
+        "id_switches": switches, "valid_gt_objects": valid_total, "object_config": dict(cfg.__dict__), "seconds": round(time.perf_counter() - t0, 1),
         "update_ms_mean": round(float(np.mean(update_ms)), 2) if update_ms else 0.0,
     }  # fmt: skip
+
+
+def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int | None = None, cfg: ObjectConfig | None = None, progress: bool = True) -> dict:
+    """Run the object evaluation on the val scenes of a generated dataset (module docstring)."""
+    t0 = time.perf_counter()
+    res = score_records(record_scenes(data, checkpoint, max_scenes, progress), cfg, str(data), progress)
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    return res
 
 
 def format_object_table(res: dict, title: str) -> str:
