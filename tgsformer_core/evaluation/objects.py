@@ -75,7 +75,10 @@ def gt_objects(room, global_labels: np.ndarray, origin_m: np.ndarray, voxel_size
                 continue
             sel: list[np.ndarray] = []
             for b in np.nonzero((boxes.instance == inst) & (boxes.label == lab))[0].tolist():
-                c = boxes.corners(b)
+                # the voxeliser's rule (data/_voxelize.py): a box thinner than a voxel along an
+                # axis is thickened to one voxel (table tops and legs, TV panels), centres inside
+                he = np.maximum(boxes.half[b], 0.5 * voxel_size_m) + 1e-6
+                c = box_corners(boxes.center[b], 2 * he, float(boxes.yaw[b]))
                 lo = np.clip(np.floor((c.min(0) - origin_m) / voxel_size_m).astype(int), 0, dims)
                 hi = np.clip(np.ceil((c.max(0) - origin_m) / voxel_size_m).astype(int) + 1, 0, dims)
                 if (hi <= lo).any():
@@ -84,7 +87,7 @@ def gt_objects(room, global_labels: np.ndarray, origin_m: np.ndarray, voxel_size
                 p = origin_m + (g + 0.5) * voxel_size_m - boxes.center[b]
                 cs, sn = math.cos(boxes.yaw[b]), math.sin(boxes.yaw[b])
                 u, w = p[:, 0] * cs + p[:, 1] * sn, -p[:, 0] * sn + p[:, 1] * cs
-                inside = (np.abs(u) <= boxes.half[b, 0]) & (np.abs(w) <= boxes.half[b, 1]) & (np.abs(p[:, 2]) <= boxes.half[b, 2])
+                inside = (np.abs(u) <= he[0]) & (np.abs(w) <= he[1]) & (np.abs(p[:, 2]) <= he[2])
                 g = g[inside]
                 sel.append(g[global_labels[g[:, 0], g[:, 1], g[:, 2]] == lab])
             if not sel:
@@ -325,6 +328,89 @@ def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int 
     res = score_records(record_scenes(data, checkpoint, max_scenes, progress), cfg, str(data), progress)
     res["seconds"] = round(time.perf_counter() - t0, 1)
     return res
+
+
+FOCUS_CLASSES: tuple[str, ...] = ("bed", "sofa", "table")
+"""The classes of the quality goal; :func:`analyse_records` looks at these."""
+
+
+def _gt_lookup(rec: SceneRecord, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth under packed world voxel keys: ``(GT object index or -1 (none) or -2 (outside
+    the scene's grid) [M], GT label [M], 0 outside)``."""
+    from tgsformer_core.mapping.objects import key_indices
+
+    inst = np.full(rec.global_labels.shape, -1, np.int64)
+    for gi, g in enumerate(rec.gts):
+        inst[g.voxel_index[:, 0], g.voxel_index[:, 1], g.voxel_index[:, 2]] = gi
+    v = rec.voxel_size_m
+    g = np.round(((key_indices(keys) + 0.5) * v - rec.origin_m) / v - 0.5).astype(np.int64)
+    ok = ((g >= 0) & (g < np.array(rec.global_labels.shape))).all(1)
+    gi = np.full(len(keys), -2, np.int64)
+    gl = np.zeros(len(keys), np.int64)
+    gi[ok] = inst[g[ok, 0], g[ok, 1], g[ok, 2]]
+    gl[ok] = rec.global_labels[g[ok, 0], g[ok, 1], g[ok, 2]]
+    return gi, gl
+
+
+def analyse_records(records: list[SceneRecord], cfg: ObjectConfig | None = None) -> dict:
+    """What the layer makes of each counted bed / sofa / table, and what its false positives of
+    those classes are (docs/objects.md, "Analysis").
+
+    Per counted GT object: ``map_coverage`` = fraction of its voxels that the final map holds as
+    an object voxel of its class (an upper bound on what any extraction can find), the reported
+    objects with >= 3 voxels on it (class, voxels, centroid error) and whether it was matched.
+    Per unmatched prediction: ``outside_grid`` (most voxels outside the scene's GT grid: under the
+    floor or beyond the outer walls), ``free_space`` (most voxels GT-empty), ``structure`` (GT
+    wall / floor / ceiling / window), ``fragment_same_class`` (most voxels on a GT object of its
+    class), ``other_class`` (on a GT object of another class); GT objects that do not count are
+    named so."""
+    from tgsformer_core.mapping.objects import OBJECT_LABELS as OL
+
+    cfg = cfg or ObjectConfig()
+    focus = {CLASS_NAMES.index(c) for c in FOCUS_CLASSES}
+    gts_out, fps_out = [], []
+    for rec in records:
+        layer, bm, _ = replay_scene(rec, cfg)
+        valid, _ = _valid_split(rec)
+        objs = layer.objects()
+        m = _match(objs, valid, _dist)
+        by_gt = {id(valid[j]): objs[i] for i, j in m}
+        matched = {objs[i].id for i, _ in m}
+        comp_gt = {o.id: _gt_lookup(rec, layer.object_keys(o.id)) for o in objs}
+        centers, labels, conf = bm.occupied(cfg.min_voxel_confidence)
+        from tgsformer_core.mapping.objects import voxel_keys
+
+        pk = voxel_keys(np.floor(centers / rec.voxel_size_m).astype(np.int64))
+        pgi, _ = _gt_lookup(rec, pk)
+        for g in valid:
+            if g.label not in focus:
+                continue
+            gi = rec.gts.index(g)
+            cover = int(((pgi == gi) & (labels == g.label) & np.isin(labels, OL)).sum()) / g.n_voxels
+            pieces = []
+            for o in objs:
+                n_on = int((comp_gt[o.id][0] == gi).sum())
+                if n_on >= 3:
+                    pieces.append({"class": o.class_name, "voxels": o.n_voxels, "on_gt": n_on, "centroid_err_m": round(float(np.linalg.norm(o.centroid_m - g.centroid_m)), 2)})
+            mo = by_gt.get(id(g))
+            gts_out.append({"scene": rec.scene, "class": g.class_name, "gt_voxels": g.n_voxels, "map_coverage": round(cover, 2), "pieces": sorted(pieces, key=lambda p: -p["on_gt"]),
+                            "matched": mo is not None, "matched_err_m": round(float(np.linalg.norm(mo.centroid_m - g.centroid_m)), 2) if mo else None})  # fmt: skip
+        for o in objs:
+            if o.label not in focus or o.id in matched:
+                continue
+            gi, gl = comp_gt[o.id]
+            top = int(np.bincount(gi + 2).argmax()) - 2
+            if top == -2:
+                kind = "outside_grid"
+            elif top == -1:
+                lab = int(np.bincount(gl[gi == -1]).argmax())
+                kind = "free_space" if lab == 0 else ("structure" if lab not in OL else "unassigned_object_voxels")
+            else:
+                gt = rec.gts[top]
+                kind = ("fragment_same_class" if gt.label == o.label else "other_class") + ("" if gt in valid else "_of_uncounted")
+            fps_out.append({"scene": rec.scene, "class": o.class_name, "voxels": o.n_voxels, "mean_probability": round(o.mean_probability, 2),
+                            "centroid_z_m": round(float(o.centroid_m[2]), 2), "kind": kind})  # fmt: skip
+    return {"gt": gts_out, "fp": fps_out}
 
 
 def format_object_table(res: dict, title: str) -> str:

@@ -347,6 +347,10 @@ class ObjectLayer:
         """The reported objects, by id."""
         return [c.geometry for _, c in sorted(self._comps.items()) if self._reported(c)]
 
+    def object_keys(self, object_id: int) -> np.ndarray:
+        """``[M] int64`` sorted packed voxel keys of a tracked component."""
+        return self._comps[object_id].keys
+
     def partition(self) -> list[tuple[int, tuple[int, ...]]]:
         """Every tracked component as ``(label, voxel keys)``, sorted: comparable across layers."""
         return sorted((c.label, tuple(c.keys.tolist())) for c in self._comps.values())
