@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tgsformer_core.classes import CLASS_NAMES
+from tgsformer_core.classes import CLASS_NAMES, IGNORE_INDEX
 from tgsformer_core.mapping.objects import OBJECT_CLASSES, OBJECT_LABELS, ObjectConfig, box_corners, oriented_box
 
 CENTROID_TOL_M = 0.3
@@ -44,6 +44,9 @@ MIN_OBSERVED_FRACTION = 0.5
 GT_MIN_VOXELS = 10
 """A ground-truth object counts only with at least this many voxels (fixed: tuning the layer's
 ``min_voxels`` must not change which objects count)."""
+UNKNOWN_FRACTION = 0.5
+"""An unmatched prediction with more than this fraction of its voxels in unknown space (outside
+the scene's grid or on 255 voxels) is counted apart (``unknown_space``), not as a false positive."""
 
 
 @dataclass
@@ -173,8 +176,10 @@ class Counts:
     tp: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
     fp: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
     fn: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
+    unknown: dict = field(default_factory=lambda: dict.fromkeys(OBJECT_CLASSES, 0))
+    """Unmatched predictions in unknown space (not FP; :data:`UNKNOWN_FRACTION`)."""
 
-    def add(self, preds, valid, invalid, score) -> None:
+    def add(self, preds, valid, invalid, score, in_unknown=None) -> None:
         m = _match(preds, valid, score)
         matched = {i for i, _ in m}
         ignored = {i for i, _ in _match([p for k, p in enumerate(preds) if k not in matched], invalid, score)}
@@ -184,7 +189,10 @@ class Counts:
             self.tp[preds[i].class_name] += 1
         for k, p in enumerate(preds):
             if k not in matched and k not in ignored_idx:
-                self.fp[p.class_name] += 1
+                if in_unknown is not None and in_unknown[k]:
+                    self.unknown[p.class_name] += 1
+                else:
+                    self.fp[p.class_name] += 1
         got = {j for _, j in m}
         for j, g in enumerate(valid):
             if j not in got:
@@ -193,8 +201,9 @@ class Counts:
     def table(self) -> dict:
         out = {}
         for c in OBJECT_CLASSES:
-            tp, fp, fn = self.tp[c], self.fp[c], self.fn[c]
-            out[c] = {"tp": tp, "fp": fp, "fn": fn, "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
+            tp, fp, fn, un = self.tp[c], self.fp[c], self.fn[c], self.unknown[c]
+            out[c] = {"tp": tp, "fp": fp, "fn": fn, "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None,
+                      "unknown_space": un, "precision_strict": tp / (tp + fp + un) if tp + fp + un else None}  # fmt: skip
         return out
 
 
@@ -308,8 +317,9 @@ def score_records(records: list[SceneRecord], cfg: ObjectConfig | None = None, d
         layer, _, ms = replay_scene(rec, cfg, on_frame)
         update_ms += ms
         objs = layer.objects()
-        by_dist.add(objs, valid, invalid, _dist)
-        by_iou.add(objs, valid, invalid, _iou)
+        unk = [in_unknown_space(rec, layer.object_keys(o.id)) for o in objs]
+        by_dist.add(objs, valid, invalid, _dist, unk)
+        by_iou.add(objs, valid, invalid, _iou, unk)
         switches += sw[0]
         valid_total += len(valid)
         scenes.append({"scene": rec.scene, "shape": rec.shape, "gt_objects": len(rec.gts), "valid": len(valid), "predicted": len(objs), "id_switches": sw[0]})
@@ -352,6 +362,14 @@ def _gt_lookup(rec: SceneRecord, keys: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return gi, gl
 
 
+def in_unknown_space(rec: SceneRecord, keys: np.ndarray) -> bool:
+    """Whether more than :data:`UNKNOWN_FRACTION` of the voxels ``keys`` lie where the ground truth
+    knows nothing: outside the scene's grid or on unknown (255) voxels (beyond the walls, under
+    the floor, in an L / U room's cut-outs), where the voxel metrics ignore them too."""
+    gi, gl = _gt_lookup(rec, keys)
+    return bool(((gi == -2) | (gl == IGNORE_INDEX)).mean() > UNKNOWN_FRACTION)
+
+
 def analyse_records(records: list[SceneRecord], cfg: ObjectConfig | None = None) -> dict:
     """What the layer makes of each counted bed / sofa / table, and what its false positives of
     those classes are (docs/objects.md, "Analysis").
@@ -359,8 +377,7 @@ def analyse_records(records: list[SceneRecord], cfg: ObjectConfig | None = None)
     Per counted GT object: ``map_coverage`` = fraction of its voxels that the final map holds as
     an object voxel of its class (an upper bound on what any extraction can find), the reported
     objects with >= 3 voxels on it (class, voxels, centroid error) and whether it was matched.
-    Per unmatched prediction: ``outside_grid`` (most voxels outside the scene's GT grid: under the
-    floor or beyond the outer walls), ``free_space`` (most voxels GT-empty), ``structure`` (GT
+    Per unmatched prediction: ``unknown_space`` (:func:`in_unknown_space`), ``free_space`` (most voxels GT-empty), ``structure`` (GT
     wall / floor / ceiling / window), ``fragment_same_class`` (most voxels on a GT object of its
     class), ``other_class`` (on a GT object of another class); GT objects that do not count are
     named so."""
@@ -400,8 +417,8 @@ def analyse_records(records: list[SceneRecord], cfg: ObjectConfig | None = None)
                 continue
             gi, gl = comp_gt[o.id]
             top = int(np.bincount(gi + 2).argmax()) - 2
-            if top == -2:
-                kind = "outside_grid"
+            if in_unknown_space(rec, layer.object_keys(o.id)):
+                kind = "unknown_space"
             elif top == -1:
                 lab = int(np.bincount(gl[gi == -1]).argmax())
                 kind = "free_space" if lab == 0 else ("structure" if lab not in OL else "unassigned_object_voxels")
@@ -418,10 +435,10 @@ def format_object_table(res: dict, title: str) -> str:
         return "-" if x is None else f"{x:.2f}"
 
     lines = [f"{title}: {len(res['scenes'])} scenes, {res['valid_gt_objects']} valid GT objects, {res['id_switches']} id switches", "",
-             "| class | P @0.3 m | R @0.3 m | TP / FP / FN @0.3 m | P @IoU0.25 | R @IoU0.25 | TP / FP / FN @IoU0.25 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| class | P @0.3 m | R @0.3 m | TP / FP / FN @0.3 m | unknown space | P strict @0.3 m | P @IoU0.25 | R @IoU0.25 | TP / FP / FN @IoU0.25 |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in OBJECT_CLASSES:
         a, b = res["centroid_0.3m"][c], res["iou_0.25"][c]
-        lines.append(f"| {c} | {f(a['precision'])} | {f(a['recall'])} | {a['tp']} / {a['fp']} / {a['fn']} | {f(b['precision'])} | {f(b['recall'])} | {b['tp']} / {b['fp']} / {b['fn']} |")
+        lines.append(f"| {c} | {f(a['precision'])} | {f(a['recall'])} | {a['tp']} / {a['fp']} / {a['fn']} | {a['unknown_space']} | {f(a['precision_strict'])} | {f(b['precision'])} | {f(b['recall'])} | {b['tp']} / {b['fp']} / {b['fn']} |")
     return "\n".join(lines)
 
 

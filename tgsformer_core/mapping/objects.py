@@ -70,12 +70,19 @@ class ObjectConfig:
     """An object is reported when it has at least this many voxels (10 voxels: 5.1 litres at 0.08 m)."""
     min_mean_confidence: float = 0.4
     """An object is reported when the mean class probability of its voxels is at least this."""
+    min_part_voxels: int = 1
+    """A class-consistent part of a cluster (26-connected object voxels of any object class) is an
+    object of its own only with at least this many voxels; smaller parts join the cluster's largest
+    such part, and a cluster without one is one object of its probability-weighted majority class.
+    1 = every class-consistent component is an object (no absorption)."""
 
     def __post_init__(self) -> None:
         check_in_range("min_voxel_confidence", self.min_voxel_confidence, 0.0, 1.0, error=ConfigError)
         check_in_range("min_mean_confidence", self.min_mean_confidence, 0.0, 1.0, error=ConfigError)
-        if isinstance(self.min_voxels, bool) or not isinstance(self.min_voxels, int) or self.min_voxels < 1:
-            raise ConfigError(f"min_voxels: expected an int >= 1, got {self.min_voxels!r}")
+        for name in ("min_voxels", "min_part_voxels"):
+            x = getattr(self, name)
+            if isinstance(x, bool) or not isinstance(x, int) or x < 1:
+                raise ConfigError(f"{name}: expected an int >= 1, got {x!r}")
 
 
 @dataclass
@@ -124,7 +131,9 @@ class _Component:
     keys: np.ndarray  # [M] int64 sorted packed voxel keys
     blocks: np.ndarray  # [M] int64 packed block key of each voxel
     label: int
-    confidences: np.ndarray  # [M] float32
+    confidences: np.ndarray  # [M] float32 probability of each voxel's own class
+    voxel_labels: np.ndarray  # [M] uint16 each voxel's own (map) class
+    cluster: int  # the cluster (26-connected object voxels of any class) it is part of
     first_seen_ns: int
     last_seen_ns: int
     geometry: MapObject | None = None  # filled for components big enough to be reported
@@ -225,6 +234,71 @@ def connected_components(keys: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return out
 
 
+def extract_objects(keys: np.ndarray, labels: np.ndarray, confidences: np.ndarray, min_part_voxels: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Objects of a set of object voxels (the module docstring's definition).
+
+    Clusters are the 26-connected components of all the voxels (any object class); parts are the
+    26-connected same-class components (each inside one cluster). A part with at least
+    ``min_part_voxels`` voxels is *kept*: it is an object, and the cluster's other voxels join its
+    largest kept part (ties: the part with the smallest key). A cluster without a kept part is one
+    object whose class has the largest sum of voxel probabilities (ties: the lower label).
+
+    Args:
+        keys: ``[M] int64`` packed voxel keys, unique (any order).
+        labels: ``[M]`` class of each voxel.
+        confidences: ``[M]`` probability of each voxel's class.
+
+    Returns:
+        ``(object [M] int64 index 0..K-1 numbered by each object's smallest key, label [K] int64,
+        cluster [K] int64 index 0..Q-1 of each object's cluster)``.
+    """
+    if keys.ndim != 1 or labels.shape != keys.shape or confidences.shape != keys.shape:
+        raise InputError(f"keys, labels, confidences: expected three [M] arrays, got {list(keys.shape)}, {list(labels.shape)}, {list(confidences.shape)}")
+    m = keys.shape[0]
+    if m == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    labels = labels.astype(np.int64)
+    part = connected_components(keys, labels)
+    cl = connected_components(keys, np.zeros(m, np.int64))
+    n_part, n_cl = int(part.max()) + 1, int(cl.max()) + 1
+    p_size = np.bincount(part, minlength=n_part)
+    p_label = np.zeros(n_part, np.int64)
+    p_label[part] = labels
+    p_cl = np.zeros(n_part, np.int64)
+    p_cl[part] = cl
+    kept = p_size >= min_part_voxels
+    # each cluster's largest kept part (parts are numbered by smallest key: ties -> smallest key)
+    best = np.full(n_cl, -1, np.int64)
+    kp = np.nonzero(kept)[0]
+    order = kp[np.lexsort((kp, -p_size[kp]))]  # by size desc, then part index
+    rev = order[::-1]
+    best[p_cl[rev]] = rev  # the last write per cluster wins: the first in ``order``
+    target = np.where(kept[part], part, best[cl])  # [M] kept part of each voxel, -1 = none
+    # clusters without a kept part: one object, probability-weighted majority class
+    lone = target < 0
+    obj_key = np.where(lone, n_part + cl, target)  # a kept part's index, or n_part + cluster index
+    k_label = np.concatenate([p_label, np.zeros(n_cl, np.int64)])
+    k_cl = np.concatenate([p_cl, np.arange(n_cl)])
+    if lone.any():
+        w = np.zeros((n_cl, int(labels.max()) + 1))
+        np.add.at(w, (cl[lone], labels[lone]), confidences[lone].astype(np.float64))
+        k_label[n_part:] = np.argmax(w, axis=1)  # ties: the lower label
+    # number the objects by their smallest key
+    uniq, inv = np.unique(obj_key, return_inverse=True)
+    pos = np.empty(m, np.int64)
+    pos[np.argsort(keys, kind="stable")] = np.arange(m)
+    first = np.full(len(uniq), m, np.int64)
+    np.minimum.at(first, inv, pos)
+    rank = np.empty(len(uniq), np.int64)
+    rank[np.argsort(first)] = np.arange(len(uniq))
+    obj = rank[inv]
+    o_label = np.empty(len(uniq), np.int64)
+    o_label[rank] = k_label[uniq]
+    o_cl = np.empty(len(uniq), np.int64)
+    o_cl[rank] = k_cl[uniq]
+    return obj, o_label, o_cl
+
+
 def oriented_box(centers_m: np.ndarray, voxel_size_m: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Gravity-aligned box around voxels: ``(center [3], size [3], yaw)``.
 
@@ -312,14 +386,16 @@ class ObjectLayer:
         """Incremented whenever the reported objects change (publish on change)."""
         self._comps: dict[int, _Component] = {}
         self._block_comps: dict[int, set[int]] = {}
+        self._cluster_comps: dict[int, set[int]] = {}
         self._next_id = 1
+        self._next_cluster = 0
         self._rebuild = False
 
     # -- configuration / state ---------------------------------------------------------------
     def configure(self, cfg: ObjectConfig) -> None:
         """New thresholds: the next :meth:`update` recomputes every block (ids kept by overlap)."""
         if cfg != self.cfg:
-            voxel_rule = cfg.min_voxel_confidence != self.cfg.min_voxel_confidence or cfg.min_voxels != self.cfg.min_voxels
+            voxel_rule = (cfg.min_voxel_confidence, cfg.min_voxels, cfg.min_part_voxels) != (self.cfg.min_voxel_confidence, self.cfg.min_voxels, self.cfg.min_part_voxels)
             self.cfg = replace(cfg)
             self._rebuild = self._rebuild or voxel_rule
             self.version += 1
@@ -327,6 +403,7 @@ class ObjectLayer:
     def reset(self) -> None:
         self._comps.clear()
         self._block_comps.clear()
+        self._cluster_comps.clear()
         self.counters = ObjectCounters()
         self._rebuild = False
         self.version += 1
@@ -389,7 +466,9 @@ class ObjectLayer:
             return st
         ch_arr = np.array(sorted(ch), dtype=np.int64)
         near = np.unique((ch_arr[:, None] + _DELTAS_27[None]).ravel())
-        affected = sorted({cid for b in near.tolist() for cid in self._block_comps.get(b, ())})
+        touched = {cid for b in near.tolist() for cid in self._block_comps.get(b, ())}
+        # whole clusters: absorption depends on every part of a cluster
+        affected = sorted({cid for t in touched for cid in self._cluster_comps[self._comps[t].cluster]})
         st.affected_components = len(affected)
         # voxels: the affected components' outside the changed blocks + the changed blocks' new ones
         old = [self._comps[c] for c in affected]
@@ -398,7 +477,7 @@ class ObjectLayer:
             keep = ~np.isin(c.blocks, ch_arr)
             parts_k.append(c.keys[keep])
             parts_b.append(c.blocks[keep])
-            parts_l.append(np.full(int(keep.sum()), c.label, np.uint16))
+            parts_l.append(c.voxel_labels[keep])
             parts_c.append(c.confidences[keep])
         nk, nb, nl, nc = self._object_voxels(bm, ch_arr)
         keys = np.concatenate(parts_k + [nk])
@@ -406,8 +485,9 @@ class ObjectLayer:
         labels = np.concatenate(parts_l + [nl])
         confs = np.concatenate(parts_c + [nc])
         st.relabelled_voxels = int(keys.shape[0])
-        comp = connected_components(keys, labels)
+        comp, obj_label, obj_cluster = extract_objects(keys, labels, confs, self.cfg.min_part_voxels)
         n_new = int(comp.max()) + 1 if comp.size else 0
+        new_label = obj_label[comp] if n_new else np.zeros(0, np.int64)  # [M] object class of each voxel
         # overlap of each new component with each old one: same voxel key and same class
         pairs: dict[tuple[int, int], int] = {}
         if old and n_new:
@@ -419,7 +499,7 @@ class ObjectLayer:
             j = np.searchsorted(ok, keys)
             j_ok = j < len(ok)
             hit = np.zeros(len(keys), bool)
-            hit[j_ok] = (ok[j[j_ok]] == keys[j_ok]) & (ol[j[j_ok]] == labels[j_ok])
+            hit[j_ok] = (ok[j[j_ok]] == keys[j_ok]) & (ol[j[j_ok]] == new_label[j_ok])
             if hit.any():
                 pk = comp[hit] * (self._next_id + 1) + oid[j[hit]]
                 u, cnt = np.unique(pk, return_counts=True)
@@ -446,6 +526,11 @@ class ObjectLayer:
         for cid in affected:
             c = self._comps.pop(cid)
             first_seen[cid] = c.first_seen_ns
+            members = self._cluster_comps.get(c.cluster)
+            if members is not None:
+                members.discard(cid)
+                if not members:
+                    del self._cluster_comps[c.cluster]
             for b in np.unique(c.blocks).tolist():
                 s = self._block_comps.get(b)
                 if s is not None:
@@ -475,13 +560,15 @@ class ObjectLayer:
                 prev = old_by_id[cid]
                 fs = min([prev.first_seen_ns] + [first_seen[o] for o in sources[k]])
                 ls = int(stamp_ns) if in_changed else prev.last_seen_ns
-            c = _Component(keys[idx], blocks[idx], int(labels[idx[0]]), confs[idx], fs, ls)
+            c = _Component(keys[idx], blocks[idx], int(obj_label[k]), confs[idx], labels[idx], self._next_cluster + int(obj_cluster[k]), fs, ls)
             c.geometry = self._geometry(cid, c, bm.voxel_size_m)
             self._comps[cid] = c
+            self._cluster_comps.setdefault(c.cluster, set()).add(cid)
             for b in np.unique(c.blocks).tolist():
                 self._block_comps.setdefault(b, set()).add(cid)
             if self._reported(c):
                 reported_after[cid] = self._comps_geometry_key(c)
+        self._next_cluster += int(obj_cluster.max()) + 1 if n_new else 0
         st.reported_changed = reported_before != reported_after
         if st.reported_changed:
             self.version += 1
