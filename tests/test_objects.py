@@ -19,6 +19,7 @@ from tgsformer_core.mapping.objects import (
     ObjectConfig,
     ObjectLayer,
     connected_components,
+    extract_objects,
     key_indices,
     oriented_box,
     voxel_keys,
@@ -81,6 +82,89 @@ def _reference_components(vox: dict, min_conf: float) -> list[tuple[int, tuple[i
     return sorted(out)
 
 
+def _bfs(pts: set, same) -> list[list]:
+    """Connected components (26-neighbourhood) of ``pts`` where ``same(a, b)`` links neighbours."""
+    seen, out = set(), []
+    offs = [d for d in itertools.product((-1, 0, 1), repeat=3) if d != (0, 0, 0)]
+    for p in sorted(pts):
+        if p in seen:
+            continue
+        comp, q = [], deque([p])
+        seen.add(p)
+        while q:
+            a = q.popleft()
+            comp.append(a)
+            for d in offs:
+                n = (a[0] + d[0], a[1] + d[1], a[2] + d[2])
+                if n in pts and n not in seen and same(a, n):
+                    seen.add(n)
+                    q.append(n)
+        out.append(comp)
+    return out
+
+
+def _reference_objects(vox: dict, min_conf: float, min_part: int) -> list[tuple[int, tuple[int, ...]]]:
+    """Brute force of the absorption rule: clusters of any object class, class parts, parts below
+    ``min_part`` voxels join the cluster's largest kept part (ties: smallest key), a cluster with
+    none is one object of its largest probability sum (ties: lower label)."""
+    pts = {p: v for p, v in vox.items() if v[0] in OBJECT_LABELS and v[1] >= min_conf}
+    key = {p: int(voxel_keys(np.array([p], np.int64))[0]) for p in pts}
+    out = []
+    for cluster in _bfs(set(pts), lambda a, b: True):
+        cset = set(cluster)
+        parts = _bfs(cset, lambda a, b: pts[a][0] == pts[b][0])
+        kept = [pt for pt in parts if len(pt) >= min_part]
+        if not kept:
+            w: dict[int, float] = {}
+            for p in cluster:
+                w[pts[p][0]] = w.get(pts[p][0], 0.0) + pts[p][1]
+            lab = min(w, key=lambda lab_: (-w[lab_], lab_))
+            out.append((lab, tuple(sorted(key[p] for p in cluster))))
+            continue
+        big = min(kept, key=lambda pt: (-len(pt), min(key[p] for p in pt)))
+        rest = [p for pt in parts if len(pt) < min_part for p in pt]
+        for pt in kept:
+            members = pt + rest if pt is big else pt
+            out.append((pts[pt[0]][0], tuple(sorted(key[p] for p in members))))
+    return sorted(out)
+
+
+def test_extract_objects_matches_brute_force():
+    for seed, min_part in itertools.product(range(4), (1, 3, 8, 40)):
+        rng = np.random.default_rng(seed)
+        vox = _random_voxels(rng, 14, 12)
+        pts = [p for p, v in vox.items() if v[0] in OBJECT_LABELS]
+        keys = voxel_keys(np.array(pts, np.int64).reshape(-1, 3))
+        labels = np.array([vox[p][0] for p in pts], np.uint16)
+        conf = np.array([vox[p][1] for p in pts], np.float32)
+        perm = rng.permutation(len(keys))
+        obj, lab, cl = extract_objects(keys[perm], labels[perm], conf[perm], min_part)
+        got = sorted((int(lab[k]), tuple(sorted(keys[perm][obj == k].tolist()))) for k in range(len(lab)))
+        assert got == _reference_objects(vox, 0.0, min_part), (seed, min_part)
+        clusters = connected_components(keys[perm], np.zeros(len(keys), np.int64))
+        assert all(len(set(clusters[obj == k].tolist())) == 1 and clusters[obj == k][0] == cl[k] for k in range(len(lab)))
+    assert _reference_objects(vox, 0.3, 1) == _reference_components(vox, 0.3)  # min_part 1: the old definition
+    e = extract_objects(np.zeros(0, np.int64), np.zeros(0, np.uint16), np.zeros(0, np.float32), 5)
+    assert [x.shape for x in e] == [(0,), (0,), (0,)]
+    one = extract_objects(voxel_keys(np.array([[1, 2, 3]])), np.array([7], np.uint16), np.array([0.5], np.float32), 5)
+    assert [x.tolist() for x in one] == [[0], [7], [0]]
+    with pytest.raises(InputError, match="confidences"):
+        extract_objects(np.zeros(2, np.int64), np.zeros(2, np.uint16), np.zeros(3, np.float32))
+
+
+def test_small_part_absorbed_into_the_large_one():
+    bed, sofa, objects = (CLASS_NAMES.index(c) for c in ("bed", "sofa", "objects"))
+    vox = {(i, j, 0): (bed, 0.8) for i in range(6) for j in range(4)}  # 24 bed voxels
+    vox |= {(6, j, 0): (sofa, 0.6) for j in range(3)}  # a 3-voxel sofa fragment on its side
+    vox |= {(20 + i, 0, 0): (sofa, 0.3) for i in range(3)} | {(23 + i, 0, 0): (objects, 0.5) for i in range(2)}  # no kept part
+    bm = _bm()
+    layer = ObjectLayer(ObjectConfig(min_voxels=1, min_mean_confidence=0.0, min_part_voxels=5))
+    layer.update(bm, _set_voxels(bm, vox, _all_blocks(vox)), 1)
+    got = sorted((o.class_name, o.n_voxels) for o in layer.objects())
+    # the second cluster: objects 2 x 0.5 = 1.0 outweighs sofa 3 x 0.3 = 0.9 (a plain vote says sofa)
+    assert got == [("bed", 27), ("objects", 5)]
+
+
 def _all_blocks(vox: dict) -> set:
     return {(i // B, j // B, k // B) for i, j, k in vox}
 
@@ -111,11 +195,11 @@ def test_diagonal_neighbours_connect_and_classes_do_not_mix():
     assert connected_components(keys, np.array([5, 5, 5, 6], np.uint16)).tolist() == [0, 0, 0, 1]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_incremental_equals_full_recomputation(seed):
-    """Random maps, random block edits: the incremental partition equals a fresh full pass and the BFS reference."""
+@pytest.mark.parametrize(("seed", "min_part"), [(0, 1), (1, 1), (2, 1), (3, 1), (0, 6), (1, 12), (2, 30), (3, 6)])
+def test_incremental_equals_full_recomputation(seed, min_part):
+    """Random maps, random block edits: the incremental partition equals a fresh full pass and the brute-force reference."""
     rng = np.random.default_rng(seed)
-    cfg = ObjectConfig(min_voxel_confidence=0.3, min_voxels=3, min_mean_confidence=0.0)
+    cfg = ObjectConfig(min_voxel_confidence=0.3, min_voxels=3, min_mean_confidence=0.0, min_part_voxels=min_part)
     vox = _random_voxels(rng, 15, 16)
     bm = _bm()
     layer = ObjectLayer(cfg)
@@ -138,7 +222,7 @@ def test_incremental_equals_full_recomputation(seed):
         stats = layer.update(bm, changed, stamp_ns=2 + step)
         full = ObjectLayer(cfg)
         full.rebuild(bm, stamp_ns=2 + step)
-        assert layer.partition() == full.partition() == _reference_components(vox, cfg.min_voxel_confidence)
+        assert layer.partition() == full.partition() == _reference_objects(vox, cfg.min_voxel_confidence, min_part)
         a = [(o.label, o.n_voxels, round(o.mean_probability, 6), tuple(np.round(o.center_m, 6)), tuple(np.round(o.size_m, 6))) for o in layer.objects()]
         b = [(o.label, o.n_voxels, round(o.mean_probability, 6), tuple(np.round(o.center_m, 6)), tuple(np.round(o.size_m, 6))) for o in full.objects()]
         assert sorted(a) == sorted(b)
