@@ -107,9 +107,11 @@ mapper:
     # a map voxel takes part in an object only when its class probability is at least this  (range [0, 1])
     objects_min_voxel_confidence: 0.3
     # an object is reported when it has at least this many 0.08 m voxels  (range [1, 10000000])
-    objects_min_voxels: 10
+    objects_min_voxels: 60
     # an object is reported when the mean class probability of its voxels is at least this (its score)  (range [0, 1])
     objects_min_mean_confidence: 0.4
+    # a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)  (range [1, 10000000])
+    objects_min_part_voxels: 400
     # where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)  (read-only: restart to change)
     pose_source: topic
     # the camera's optical frame for TF lookups; empty = the image's header.frame_id  (read-only: restart to change)

@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-voxel-confidence", type=float, default=d.min_voxel_confidence)
     p.add_argument("--min-voxels", type=int, default=d.min_voxels)
     p.add_argument("--min-mean-confidence", type=float, default=d.min_mean_confidence)
+    p.add_argument("--min-part-voxels", type=int, default=d.min_part_voxels)
     return p
 
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.class_name and args.class_name not in OBJECT_CLASSES:
             raise TGSFormerError(f"--class: expected one of {', '.join(OBJECT_CLASSES)}, got {args.class_name!r}")
-        cfg = ObjectConfig(args.min_voxel_confidence, args.min_voxels, args.min_mean_confidence)
+        cfg = ObjectConfig(args.min_voxel_confidence, args.min_voxels, args.min_mean_confidence, args.min_part_voxels)
         if not args.map.is_file():
             raise TGSFormerError(f"map: {args.map} does not exist")
         pipeline = MappingPipeline.from_checkpoint(args.checkpoint)

@@ -133,8 +133,9 @@ class MapperConfig:
     # ---- the object layer (tgsformer_core.mapping.objects): ~/objects, ~/object_markers, ~/find_objects
     publish_objects: bool = _p(True, "keep the object layer (connected components of the object classes in the global map) and publish ~/objects (vision_msgs/Detection3DArray, latched) and ~/object_markers on change; ~/find_objects answers from it")
     objects_min_voxel_confidence: float = _p(0.3, "a map voxel takes part in an object only when its class probability is at least this", None, False, (0.0, 1.0))
-    objects_min_voxels: int = _p(10, "an object is reported when it has at least this many 0.08 m voxels", None, False, (1, 10_000_000))
+    objects_min_voxels: int = _p(60, "an object is reported when it has at least this many 0.08 m voxels", None, False, (1, 10_000_000))
     objects_min_mean_confidence: float = _p(0.4, "an object is reported when the mean class probability of its voxels is at least this (its score)", None, False, (0.0, 1.0))
+    objects_min_part_voxels: int = _p(400, "a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)", None, False, (1, 10_000_000))
     # ---- robot integration: TF, sensors, the 2D map for Nav2
     pose_source: str = _p("topic", "where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)", _choice(POSE_SOURCES), True)
     camera_frame: str = _p("", "the camera's optical frame for TF lookups; empty = the image's header.frame_id", None, True)
@@ -169,7 +170,8 @@ class MapperConfig:
         from tgsformer_core.mapping.objects import ObjectConfig
 
         return ObjectConfig(
-            min_voxel_confidence=self.objects_min_voxel_confidence, min_voxels=self.objects_min_voxels, min_mean_confidence=self.objects_min_mean_confidence
+            min_voxel_confidence=self.objects_min_voxel_confidence, min_voxels=self.objects_min_voxels, min_mean_confidence=self.objects_min_mean_confidence,
+            min_part_voxels=self.objects_min_part_voxels,
         )
 
     def sync_config(self, needs_depth: bool) -> FrameSyncConfig:

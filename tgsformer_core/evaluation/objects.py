@@ -435,10 +435,12 @@ def format_object_table(res: dict, title: str) -> str:
         return "-" if x is None else f"{x:.2f}"
 
     lines = [f"{title}: {len(res['scenes'])} scenes, {res['valid_gt_objects']} valid GT objects, {res['id_switches']} id switches", "",
-             "| class | P @0.3 m | R @0.3 m | TP / FP / FN @0.3 m | unknown space | P strict @0.3 m | P @IoU0.25 | R @IoU0.25 | TP / FP / FN @IoU0.25 |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| class | P @0.3 m | R @0.3 m | TP / FP / FN @0.3 m | unknown space | P strict @0.3 m | P @IoU0.25 | R @IoU0.25 | TP / FP / FN @IoU0.25 |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in OBJECT_CLASSES:
         a, b = res["centroid_0.3m"][c], res["iou_0.25"][c]
-        lines.append(f"| {c} | {f(a['precision'])} | {f(a['recall'])} | {a['tp']} / {a['fp']} / {a['fn']} | {a['unknown_space']} | {f(a['precision_strict'])} | {f(b['precision'])} | {f(b['recall'])} | {b['tp']} / {b['fp']} / {b['fn']} |")
+        left = f"| {c} | {f(a['precision'])} | {f(a['recall'])} | {a['tp']} / {a['fp']} / {a['fn']} | {a['unknown_space']} | {f(a['precision_strict'])} |"
+        lines.append(left + f" {f(b['precision'])} | {f(b['recall'])} | {b['tp']} / {b['fp']} / {b['fn']} |")
     return "\n".join(lines)
 
 

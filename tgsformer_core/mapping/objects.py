@@ -19,7 +19,8 @@ Incremental update (:meth:`ObjectLayer.update`) from the blocks whose content ch
    neighbour blocks (only those can touch a voxel of a changed block);
 2. their voxels outside the changed blocks plus the object voxels now inside the changed blocks
    are relabelled into components (26-neighbourhood, same class);
-3. the new components take the ids of the old ones by voxel overlap (same voxel, same class),
+3. the new components take the ids of the old ones by voxel overlap (same voxel, whatever the
+   class: an id names a physical object whose class the map may revise),
    greedily, largest overlap first: an old component overlapping several new ones keeps its id on
    the largest and the others are new objects (a *split*); a new component overlapping several
    old ones takes the id of the largest overlap and the others retire (a *merge*); old
@@ -66,15 +67,17 @@ class ObjectConfig:
 
     min_voxel_confidence: float = 0.3
     """A voxel takes part in an object only when its class probability is at least this."""
-    min_voxels: int = 10
-    """An object is reported when it has at least this many voxels (10 voxels: 5.1 litres at 0.08 m)."""
+    min_voxels: int = 60
+    """An object is reported when it has at least this many voxels (60 voxels: 31 litres at 0.08 m;
+    tuned on the val scenes, docs/objects.md)."""
     min_mean_confidence: float = 0.4
     """An object is reported when the mean class probability of its voxels is at least this."""
-    min_part_voxels: int = 1
+    min_part_voxels: int = 400
     """A class-consistent part of a cluster (26-connected object voxels of any object class) is an
     object of its own only with at least this many voxels; smaller parts join the cluster's largest
     such part, and a cluster without one is one object of its probability-weighted majority class.
-    1 = every class-consistent component is an object (no absorption)."""
+    1 = every class-consistent component is an object (no absorption). 400 (tuned on val): a bed or
+    sofa part labelled table / furniture / objects by the map's noise stays in the bed or sofa."""
 
     def __post_init__(self) -> None:
         check_in_range("min_voxel_confidence", self.min_voxel_confidence, 0.0, 1.0, error=ConfigError)
@@ -487,19 +490,17 @@ class ObjectLayer:
         st.relabelled_voxels = int(keys.shape[0])
         comp, obj_label, obj_cluster = extract_objects(keys, labels, confs, self.cfg.min_part_voxels)
         n_new = int(comp.max()) + 1 if comp.size else 0
-        new_label = obj_label[comp] if n_new else np.zeros(0, np.int64)  # [M] object class of each voxel
-        # overlap of each new component with each old one: same voxel key and same class
+        # overlap of each new component with each old one: same voxel key (any class)
         pairs: dict[tuple[int, int], int] = {}
         if old and n_new:
             ok = np.concatenate([c.keys for c in old])
-            ol = np.concatenate([np.full(len(c.keys), c.label, np.uint16) for c in old])
             oid = np.concatenate([np.full(len(c.keys), cid, np.int64) for cid, c in zip(affected, old)])
             o_order = np.argsort(ok, kind="stable")
-            ok, ol, oid = ok[o_order], ol[o_order], oid[o_order]
+            ok, oid = ok[o_order], oid[o_order]
             j = np.searchsorted(ok, keys)
             j_ok = j < len(ok)
             hit = np.zeros(len(keys), bool)
-            hit[j_ok] = (ok[j[j_ok]] == keys[j_ok]) & (ol[j[j_ok]] == new_label[j_ok])
+            hit[j_ok] = ok[j[j_ok]] == keys[j_ok]
             if hit.any():
                 pk = comp[hit] * (self._next_id + 1) + oid[j[hit]]
                 u, cnt = np.unique(pk, return_counts=True)
