@@ -58,30 +58,6 @@ def _random_voxels(rng, n_blobs: int, extent: int) -> dict:
     return vox
 
 
-def _reference_components(vox: dict, min_conf: float) -> list[tuple[int, tuple[int, ...]]]:
-    """Naive BFS over a dict of voxels: the partition the layer must find."""
-    pts = {p: v for p, v in vox.items() if v[0] in OBJECT_LABELS and v[1] >= min_conf}
-    seen, out = set(), []
-    offs = [d for d in itertools.product((-1, 0, 1), repeat=3) if d != (0, 0, 0)]
-    for p in pts:
-        if p in seen:
-            continue
-        lab = pts[p][0]
-        comp, q = [], deque([p])
-        seen.add(p)
-        while q:
-            a = q.popleft()
-            comp.append(a)
-            for d in offs:
-                n = (a[0] + d[0], a[1] + d[1], a[2] + d[2])
-                if n in pts and n not in seen and pts[n][0] == lab:
-                    seen.add(n)
-                    q.append(n)
-        keys = voxel_keys(np.array(comp, np.int64))
-        out.append((lab, tuple(sorted(keys.tolist()))))
-    return sorted(out)
-
-
 def _bfs(pts: set, same) -> list[list]:
     """Connected components (26-neighbourhood) of ``pts`` where ``same(a, b)`` links neighbours."""
     seen, out = set(), []
@@ -101,6 +77,13 @@ def _bfs(pts: set, same) -> list[list]:
                     q.append(n)
         out.append(comp)
     return out
+
+
+def _reference_components(vox: dict, min_conf: float) -> list[tuple[int, tuple[int, ...]]]:
+    """Naive BFS over a dict of voxels: the class-consistent components (min_part_voxels 1)."""
+    pts = {p: v for p, v in vox.items() if v[0] in OBJECT_LABELS and v[1] >= min_conf}
+    comps = _bfs(set(pts), lambda a, b: pts[a][0] == pts[b][0])
+    return sorted((pts[c[0]][0], tuple(sorted(voxel_keys(np.array(c, np.int64)).tolist()))) for c in comps)
 
 
 def _reference_objects(vox: dict, min_conf: float, min_part: int) -> list[tuple[int, tuple[int, ...]]]:
