@@ -17,7 +17,8 @@ use the torch path; the reason is logged once per kernel (``native_status()`` re
 
 Kernels: ``splat_grid.c`` (``geometry.splat.splat_to_grid``), ``deformable_sample.c``
 (``models.encoder_block.deformable_sample``), ``max_last_dim.c`` (``max_last_dim``: the per-voxel
-class argmax of ``runtime.pipeline.occupied_from_probs``).
+class argmax of ``runtime.pipeline.occupied_from_probs``), ``depth_register.c``
+(``geometry.depth_registration.register_depth``).
 """
 
 from __future__ import annotations
@@ -160,3 +161,11 @@ def max_last_dim(x):
     indices = torch.empty(xc.shape[:-1], dtype=torch.int64)
     fn(V, C, xc.data_ptr(), values.data_ptr(), indices.data_ptr())
     return values, indices
+
+
+def depth_register_kernel():
+    """``tgs_depth_register`` of ``depth_register.c``, or None."""
+    return _bind(
+        "depth_register", "tgs_depth_register", _i64,
+        [_i64, _i64, _ptr, _ptr, _ptr, _ptr, _ptr, _f64, _f64, _f64, _f64, _f64, _i64, _i64, _i64, _f64, _ptr],
+    )  # fmt: skip
