@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from msg_conversions.poses import interpolate_pose
+from tgsformer_core.errors import InputError
 from tgsformer_core.runtime.frame_sync import LEGACY_NAMES, FrameSync, FrameSyncConfig, Kind, Reason, rotation_angle_deg
+from tgsformer_core.runtime.tf_tree import TF_UNCONNECTED, TfError
 
 MS = 1_000_000
 S = 1_000_000_000
@@ -142,8 +144,9 @@ def test_depth_missing_waits_then_drops_and_mismatched_depth_is_dropped():
     assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]
     sync.add_depth(T0 + 50 * MS, "late depth", HW)  # outside sync_slop_s: no match
     assert kinds(sync.poll(T0, 600 * MS)) == [(Kind.DROP, Reason.NO_DEPTH)]
-    feed(sync, T0 + 1 * S, T=pose(), depth_hw=(120, 120))  # another aspect ratio
-    assert kinds(sync.poll(T0 + 1 * S, 0)) == [(Kind.DROP, Reason.DEPTH_ASPECT)]
+    feed(sync, T0 + 1 * S, T=pose(), depth_hw=(120, 120))  # another aspect ratio, no depth camera_info:
+    assert kinds(sync.poll(T0 + 1 * S, 0)) == [(Kind.RETRY, Reason.RETRIED)]  # waits for one to register it
+    assert kinds(sync.poll(T0 + 1 * S, 600 * MS)) == [(Kind.DROP, Reason.DEPTH_ASPECT)]
     feed(sync, T0 + 2 * S, T=pose(), depth_hw=(60, 80))  # half size, same aspect: registered
     assert ready(sync.poll(T0 + 2 * S, 0)).depth == f"depth@{T0 + 2 * S}"
     feed(sync, T0 + 3 * S, T=pose(), depth=False)  # close enough (10 ms) within the slop
@@ -319,8 +322,77 @@ def test_reason_names_are_unique_and_classified():
     values = [r.value for r in Reason]
     assert len(values) == len(set(values))
     assert {r for r in Reason if r.is_drop} == {Reason.FUTURE, Reason.STALE, Reason.QUEUE_FULL, Reason.NO_CAMERA_INFO, Reason.NO_DEPTH, Reason.NO_POSE, Reason.SIZE_MISMATCH, Reason.DEPTH_ASPECT,
-                                             Reason.DEPTH_UNREGISTERED, Reason.TF_EXTRAPOLATION, Reason.TF_UNCONNECTED, Reason.POSE_FRAME}  # fmt: skip
+                                             Reason.DEPTH_UNREGISTERED, Reason.DEPTH_NO_TRANSFORM, Reason.TF_EXTRAPOLATION, Reason.TF_UNCONNECTED, Reason.POSE_FRAME}  # fmt: skip
     assert {r for r in Reason if r.is_skip} == {Reason.RATE, Reason.SUPERSEDED, Reason.KEYFRAME}
+
+
+K_DEPTH = np.array([[35.0, 0, 31.5], [0, 35.0, 23.5], [0, 0, 1]])  # 64x48 depth, its own (wider) view
+T_COLOR_DEPTH = np.array([[1.0, 0, 0, -0.025], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+
+def feed_own_depth(sync: FrameSync, stamp: int, *, depth_frame="depth_optical", depth_info=True, depth_hw=(48, 64)) -> None:
+    """Colour in ``color_optical`` (HW, K), depth at its own size and K in ``depth_frame``."""
+    sync.add_camera_info(stamp, K, HW)
+    sync.add_depth(stamp, f"depth@{stamp}", depth_hw, frame_id=depth_frame)
+    if depth_info:
+        sync.add_depth_camera_info(stamp, K_DEPTH, (48, 64))
+    sync.add_pose(stamp, pose())
+    sync.add_image(stamp, f"image@{stamp}", HW, 0, frame_id="color_optical")
+
+
+def test_depth_in_its_own_frame_is_registered_with_the_transform_or_dropped_with_the_reason():
+    calls = []
+
+    def lookup(target, source, stamp_ns):
+        calls.append((target, source, stamp_ns))
+        if source == "nowhere":
+            raise TfError(TF_UNCONNECTED, "'nowhere' is not in the tree")
+        return T_COLOR_DEPTH
+
+    sync = FrameSync(FrameSyncConfig(policy="all"), interpolate=interpolate_pose, depth_transform=lookup)
+    feed_own_depth(sync, T0)
+    fr = ready(sync.poll(T0, 0))
+    assert fr.needs_registration and np.array_equal(fr.T_color_depth, T_COLOR_DEPTH) and np.array_equal(fr.depth_K, K_DEPTH)
+    assert calls == [("color_optical", "depth_optical", T0)]
+    feed_own_depth(sync, T0 + S, depth_frame="color_optical")  # same frame, own K: registered with the identity
+    fr = ready(sync.poll(T0 + S, 0))
+    assert np.array_equal(fr.T_color_depth, np.eye(4)) and len(calls) == 1
+    feed_own_depth(sync, T0 + 2 * S, depth_frame="nowhere")  # no transform: waits, then drops with the reason
+    assert kinds(sync.poll(T0 + 2 * S, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    d = sync.poll(T0 + 2 * S, 600 * MS)
+    assert kinds(d) == [(Kind.DROP, Reason.DEPTH_NO_TRANSFORM)] and "nowhere" in d[0].detail
+    no_tf = FrameSync(FrameSyncConfig(policy="all"), interpolate=interpolate_pose)  # no TF at all: dropped at once
+    feed_own_depth(no_tf, T0)
+    assert kinds(no_tf.poll(T0, 0)) == [(Kind.DROP, Reason.DEPTH_NO_TRANSFORM)]
+
+
+def test_aligned_depth_takes_the_old_path_and_the_modes_off_and_require_aligned():
+    sync = make()
+    feed(sync, T0, T=pose(), depth_hw=(60, 80))
+    sync.add_depth_camera_info(T0, K / 2 + np.diag([0, 0, 0.5]), (60, 80))  # the colour K scaled: aligned
+    fr = ready(sync.poll(T0, 0))
+    assert not fr.needs_registration and fr.register_depth("as is", (1, 1)) == "as is"
+    strict = make(depth_registration="require_aligned")
+    feed_own_depth(strict, T0, depth_frame="color_optical")
+    assert kinds(strict.poll(T0, 0)) == [(Kind.DROP, Reason.DEPTH_UNREGISTERED)]
+    off = make(depth_registration="off")  # as before registration: the aspect decides
+    feed_own_depth(off, T0, depth_hw=(48, 70))
+    assert kinds(off.poll(T0, 0)) == [(Kind.DROP, Reason.DEPTH_ASPECT)]
+    bad = make()
+    feed_own_depth(bad, T0, depth_frame="color_optical", depth_hw=(60, 80))  # depth camera_info of another size
+    assert kinds(bad.poll(T0, 0)) == [(Kind.DROP, Reason.SIZE_MISMATCH)]
+    with pytest.raises(InputError, match="depth_registration"):
+        FrameSyncConfig(depth_registration="maybe")
+
+
+def test_registered_frame_depth_lands_in_the_colour_view():
+    sync = make()
+    feed_own_depth(sync, T0, depth_frame="color_optical")
+    fr = ready(sync.poll(T0, 0))
+    out = fr.register_depth(np.full((48, 64), 2.0, dtype=np.float32), (60, 80))
+    assert out.shape == (60, 80) and out.dtype == np.float32
+    # the depth camera sees a slightly wider view than the colour one: every colour pixel is covered
+    assert np.all(out == 2.0)
 
 
 def test_tgsformer_run_decides_with_the_same_policy_and_names(tmp_path):

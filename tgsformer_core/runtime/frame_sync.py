@@ -25,8 +25,15 @@ Outcomes, in the order they are checked for each pending image:
    ``sync_slop_s``), an image whose own camera_info has not arrived yet waits for it (up to
    ``pose_wait_s``) instead of taking the newest: image and camera_info are separate DDS topics,
    their order of arrival is not guaranteed, and the newest may describe another size.
-5. depth (when needed) within ``sync_slop_s`` missing -> wait, then ``dropped_no_depth``; not
-   the colour image's aspect ratio -> ``dropped_depth_aspect``.
+5. depth (when needed) within ``sync_slop_s`` missing -> wait, then ``dropped_no_depth``. Then
+   its geometry (``depth_registration``, see :class:`FrameSyncConfig`): depth in the colour
+   image's frame whose camera_info (``add_depth_camera_info``) is the colour K scaled to its size,
+   or that has no camera_info at all, is *aligned* (used as it is; not the colour image's aspect
+   ratio -> ``dropped_depth_aspect``, after waiting ``pose_wait_s`` for a depth camera_info that
+   could register it). Other depth is registered with ``auto``: the frame carries ``T_color_depth``
+   (identity in the same frame, else the ``depth_transform`` lookup: a TF error waits, then
+   ``dropped_depth_no_transform``); with ``require_aligned`` it is ``dropped_depth_unregistered``.
+   A depth camera_info whose size is not the depth image's -> ``dropped_size_mismatch``.
 6. pose (interpolated, :class:`~tgsformer_core.runtime.pose_buffer.PoseBuffer`) not there yet
    -> wait up to ``pose_wait_s`` (counted once as ``retried``), then the nearest pose within
    tolerance or ``dropped_no_pose``.
@@ -60,10 +67,15 @@ from typing import Any
 import numpy as np
 
 from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.depth_registration import depth_is_aligned, register_depth_to_image
 from tgsformer_core.runtime.bounded_queue import BoundedQueue
 from tgsformer_core.runtime.pose_buffer import Interpolate, Lookup, PoseBuffer, nearest_within
 from tgsformer_core.runtime.tf_tree import POSE_FRAME_MISMATCH, TF_EXTRAPOLATION, TF_UNCONNECTED, TfError
 
+DepthTransform = Callable[[str, str, int], np.ndarray]
+"""``(target_frame, source_frame, stamp_ns) -> T_target_source [4, 4]``; raises
+:class:`~tgsformer_core.runtime.tf_tree.TfError` (the node's TF lookup; ``tgsformer run``: the bag's
+``/tf_static``). Gives ``T_color_depth`` for depth in its own optical frame."""
 CameraPose = Callable[[int, "np.ndarray | None", Any], np.ndarray]
 """``(stamp_ns, T_buffered [4, 4] or None, image payload) -> T_map_cam [4, 4]``; raises
 :class:`~tgsformer_core.runtime.tf_tree.TfError`. The node's TF path (see :class:`FrameSync`)."""
@@ -83,6 +95,7 @@ class Reason(str, enum.Enum):
     SIZE_MISMATCH = "dropped_size_mismatch"
     DEPTH_ASPECT = "dropped_depth_aspect"
     DEPTH_UNREGISTERED = "dropped_depth_unregistered"
+    DEPTH_NO_TRANSFORM = "dropped_depth_no_transform"
     # the camera pose from TF (or a pose topic composed with TF) could not be had
     TF_EXTRAPOLATION = "dropped_tf_extrapolation"
     TF_UNCONNECTED = "dropped_tf_unconnected"
@@ -108,6 +121,7 @@ LEGACY_NAMES = {Reason.RATE: "dropped_over_rate"}
 """Counter names of 0.1 kept readable in the diagnostics (same value; not counted as a drop)."""
 
 POLICIES = ("newest", "all")
+DEPTH_REGISTRATION_MODES = ("auto", "off", "require_aligned")
 
 
 class Kind(enum.Enum):
@@ -147,10 +161,17 @@ class FrameSyncConfig:
     max_buffer_bytes: int = 256 * 2**20
     """Byte bound of the pending images and, separately, of the buffered depth images (sizes
     given to ``add_image`` / ``add_depth``); the oldest go first, as with the count bounds."""
+    depth_registration: str = "auto"
+    """``auto``: depth whose camera_info or frame differs from the colour image's is registered to
+    it (``SyncedFrame.T_color_depth``); ``off``: depth is taken as registered (the behaviour before
+    registration: same aspect required); ``require_aligned``: such depth is dropped
+    (``dropped_depth_unregistered``)."""
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise InputError(f"policy: expected one of {POLICIES}, got {self.policy!r}")
+        if self.depth_registration not in DEPTH_REGISTRATION_MODES:
+            raise InputError(f"depth_registration: expected one of {DEPTH_REGISTRATION_MODES}, got {self.depth_registration!r}")
         for name in (
             "max_rate_hz",
             "stale_after_s",
@@ -197,6 +218,24 @@ class SyncedFrame:
     received_steady_ns: int
     reset_map: bool = False
     """The stamp jumped back by more than ``time_jump_back_s``: reset the map first."""
+    T_color_depth: np.ndarray | None = None
+    """``[4, 4]`` depth optical -> colour optical when the depth must be registered
+    (:meth:`register_depth`); None: the depth is aligned to the image (used as it is)."""
+    depth_K: np.ndarray | None = None
+    """``[3, 3]`` intrinsics of the depth image (its camera_info), None without one."""
+    depth_dist: np.ndarray | None = None
+    """plumb_bob coefficients of the depth camera, None without distortion."""
+
+    @property
+    def needs_registration(self) -> bool:
+        return self.T_color_depth is not None
+
+    def register_depth(self, depth_m: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
+        """``depth_m [Hd, Wd]`` metres (this frame's depth, converted) -> ``[out_hw] float32`` in
+        the colour view, registered when :attr:`needs_registration`, else returned as it is."""
+        if self.T_color_depth is None:
+            return depth_m
+        return register_depth_to_image(depth_m, self.depth_K, self.T_color_depth, self.K, self.image_hw, out_hw, self.depth_dist)
 
 
 @dataclass
@@ -220,6 +259,7 @@ class _Pending:
     first_try_steady_ns: int | None = None
     retried: bool = False
     nbytes: int = 0
+    frame_id: str = ""
 
 
 @dataclass
@@ -234,6 +274,15 @@ class _Depth:
     stamp_ns: int
     payload: Any
     hw: tuple[int, int]
+    frame_id: str = ""
+
+
+@dataclass
+class _DepthInfo:
+    stamp_ns: int
+    K: np.ndarray
+    hw: tuple[int, int]
+    dist: np.ndarray | None = None
 
 
 @dataclass
@@ -262,16 +311,28 @@ class FrameSync:
             then drop as ``dropped_tf_extrapolation`` / ``dropped_tf_unconnected`` /
             ``dropped_pose_frame_mismatch``. None: the buffered pose is the camera pose.
         tf_only: the pose comes from ``camera_pose`` alone (``pose_source: tf``; no pose topic).
+        depth_transform: ``T_color_depth`` of depth in its own frame (see :data:`DepthTransform`);
+            None: such depth cannot be registered (``dropped_depth_no_transform``).
     """
 
-    def __init__(self, config: FrameSyncConfig, *, interpolate: Interpolate, camera_pose: CameraPose | None = None, tf_only: bool = False) -> None:
+    def __init__(
+        self,
+        config: FrameSyncConfig,
+        *,
+        interpolate: Interpolate,
+        camera_pose: CameraPose | None = None,
+        tf_only: bool = False,
+        depth_transform: DepthTransform | None = None,
+    ) -> None:
         self._lock = threading.Lock()
         self._camera_pose = camera_pose
+        self._depth_transform = depth_transform
         self._tf_only = bool(tf_only and camera_pose is not None)
         self.config = config
         self._images: BoundedQueue[_Pending] = BoundedQueue(config.queue_size, config.max_buffer_bytes)
         self._depths: BoundedQueue[_Depth] = BoundedQueue(config.side_buffer, config.max_buffer_bytes)
         self._infos: collections.deque[_Info] = collections.deque(maxlen=config.side_buffer)
+        self._depth_infos: collections.deque[_DepthInfo] = collections.deque(maxlen=config.side_buffer)
         # the last images' stamps -> whether a camera_info within sync_slop_s has been seen for
         # each (at arrival or later): tells a per-image camera_info stream from a latched /
         # sparse one (see _infos_per_image)
@@ -298,12 +359,13 @@ class FrameSync:
 
     # ------------------------------------------------------------------ inputs
 
-    def add_image(self, stamp_ns: int, payload: Any, hw: tuple[int, int], steady_ns: int, nbytes: int = 0) -> list[Decision]:
+    def add_image(self, stamp_ns: int, payload: Any, hw: tuple[int, int], steady_ns: int, nbytes: int = 0, frame_id: str = "") -> list[Decision]:
         """Queue an image (``hw`` = its height, width; ``nbytes`` = its size, for the byte
-        bound); returns the images dropped for room (oldest first)."""
+        bound; ``frame_id`` = its optical frame, for depth registration); returns the images
+        dropped for room (oldest first)."""
         out = []
         with self._lock:
-            item = _Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns), nbytes=int(nbytes))
+            item = _Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns), nbytes=int(nbytes), frame_id=str(frame_id))
             self._info_seen[item.stamp_ns] = self._nearest(self._infos, item.stamp_ns) is not None
             self._info_seen.move_to_end(item.stamp_ns)
             while len(self._info_seen) > _INFO_HISTORY:
@@ -334,10 +396,22 @@ class FrameSync:
             return Decision(Kind.DROP, old.stamp_ns, Reason.QUEUE_FULL, full)
         return d
 
-    def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int], nbytes: int = 0) -> None:
-        """Buffer a depth image (``nbytes`` = its size, for the byte bound; oldest evicted)."""
+    def add_depth(self, stamp_ns: int, payload: Any, hw: tuple[int, int], nbytes: int = 0, frame_id: str = "") -> None:
+        """Buffer a depth image (``nbytes`` = its size, for the byte bound; oldest evicted;
+        ``frame_id`` = its optical frame, '' = the colour image's)."""
         with self._lock:
-            self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1]))), int(nbytes))
+            self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), str(frame_id)), int(nbytes))
+
+    def add_depth_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int], dist: np.ndarray | None = None) -> None:
+        """Buffer the depth image's own camera_info: ``K [3, 3]``, ``(H, W)``, plumb_bob ``dist``."""
+        with self._lock:
+            d = None if dist is None or not np.any(np.asarray(dist)) else np.asarray(dist, dtype=np.float64)
+            self._depth_infos.append(_DepthInfo(int(stamp_ns), np.asarray(K, dtype=np.float64), (int(hw[0]), int(hw[1])), d))
+
+    @property
+    def has_depth_camera_info(self) -> bool:
+        """Whether a depth camera_info has been buffered."""
+        return bool(self._depth_infos)
 
     @property
     def buffered_bytes(self) -> int:
@@ -467,6 +541,7 @@ class FrameSync:
         if info is None and self._infos and (timed_out or not self._infos_per_image(stamp)):
             info = self._infos[-1]
         depth = None
+        registration: tuple[np.ndarray, _DepthInfo] | None = None
         if info is None:
             # none received yet, or (a per-image stream) this image's own is still in flight:
             # wait; once timed out the newest is taken above, so only "none at all" drops
@@ -477,13 +552,14 @@ class FrameSync:
             depth = self._nearest(self._depths, stamp)
             if depth is None:
                 missing = (Reason.NO_DEPTH, f"no depth image within sync_slop_s={cfg.sync_slop_s} of the colour image (the model's depth prior is 'sensor')")
-            elif depth.hw[0] * item.hw[1] != depth.hw[1] * item.hw[0]:
-                return Decision(
-                    Kind.DROP,
-                    stamp,
-                    Reason.DEPTH_ASPECT,
-                    f"depth {depth.hw[1]}x{depth.hw[0]} is not registered to the {item.hw[1]}x{item.hw[0]} colour image (different aspect)",
-                )
+            else:
+                geometry = self._depth_geometry(item, info, depth, timed_out)
+                if isinstance(geometry, Decision):
+                    return geometry
+                if isinstance(geometry, tuple) and isinstance(geometry[0], Reason):
+                    missing = geometry
+                else:
+                    registration = geometry
         T = None
         if missing is None and not self._tf_only:
             res = self.poses.lookup(stamp)
@@ -529,4 +605,42 @@ class FrameSync:
                     f"(keyframe_min_translation_m={cfg.keyframe_min_translation_m}, keyframe_min_rotation_deg={cfg.keyframe_min_rotation_deg})",
                 )
         frame = SyncedFrame(stamp, item.payload, item.hw, info.K, T, depth.payload if depth is not None else None, item.received_steady_ns, reset_map=jump)
+        if registration is not None:
+            frame.T_color_depth, frame.depth_K, frame.depth_dist = registration[0], registration[1].K, registration[1].dist
         return Decision(Kind.READY, stamp, Reason.TIME_JUMP if jump else None, "time went backwards (a looped bag?): the map is reset" if jump else "", frame)
+
+    def _depth_geometry(self, item: _Pending, info: _Info, depth: _Depth, timed_out: bool):
+        """How the frame's depth relates to its colour image (step 5 of the module doc): None
+        (aligned: used as it is), ``(T_color_depth, depth camera_info)`` (register it), a drop
+        :class:`Decision`, or a ``(Reason, detail)`` to wait for (dropped once timed out)."""
+        cfg = self.config
+        stamp = item.stamp_ns
+        same_aspect = depth.hw[0] * item.hw[1] == depth.hw[1] * item.hw[0]
+        size = f"depth {depth.hw[1]}x{depth.hw[0]}, colour {item.hw[1]}x{item.hw[0]}"
+        aspect = (Reason.DEPTH_ASPECT, f"{size}: depth is not registered to the colour image (different aspect)")
+        if cfg.depth_registration == "off":
+            return None if same_aspect else Decision(Kind.DROP, stamp, *aspect)
+        d_frame, c_frame = depth.frame_id.lstrip("/"), item.frame_id.lstrip("/")
+        same_frame = not d_frame or not c_frame or d_frame == c_frame
+        dinfo = self._nearest(self._depth_infos, depth.stamp_ns) or (self._depth_infos[-1] if self._depth_infos else None)
+        if dinfo is None:
+            if same_aspect and (same_frame or timed_out):
+                return None  # no depth camera_info: taken as registered, as before (the node checks frames)
+            if timed_out:
+                return Decision(Kind.DROP, stamp, aspect[0], aspect[1] + " and no depth camera_info arrived to register it")
+            return (aspect[0], aspect[1] + " and no depth camera_info arrived to register it")
+        if dinfo.hw != depth.hw:
+            return Decision(Kind.DROP, stamp, Reason.SIZE_MISMATCH, f"depth is {depth.hw[1]}x{depth.hw[0]} but its camera_info says {dinfo.hw[1]}x{dinfo.hw[0]}")
+        if same_frame and depth_is_aligned(info.K, info.hw, dinfo.K, dinfo.hw, dinfo.dist):
+            return None
+        why = f"depth in frame '{d_frame}'" + (" (the colour image's)" if same_frame else f", colour in '{c_frame}'") + f", {size}, own camera_info"
+        if cfg.depth_registration == "require_aligned":
+            return Decision(Kind.DROP, stamp, Reason.DEPTH_UNREGISTERED, f"{why}: not aligned to the colour image (depth_registration=require_aligned)")
+        if same_frame:
+            return (np.eye(4), dinfo)
+        if self._depth_transform is None:
+            return Decision(Kind.DROP, stamp, Reason.DEPTH_NO_TRANSFORM, f"{why}: no TF here to register it with")
+        try:
+            return (np.asarray(self._depth_transform(c_frame, d_frame, stamp), dtype=np.float64), dinfo)
+        except TfError as e:
+            return (Reason.DEPTH_NO_TRANSFORM, f"{why}: no transform '{c_frame}' <- '{d_frame}' to register it ({e}; after waiting pose_wait_s={cfg.pose_wait_s})")
