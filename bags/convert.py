@@ -9,14 +9,22 @@ Topics (names in ``bags.topics``), one stamp per frame, equal to the message's l
 ``/camera/depth/camera_info``   sensor_msgs/CameraInfo          ``K_depth``
 ``/camera/pose``                geometry_msgs/PoseStamped       ``T_world_cam`` in ``map``
 ``/tf`` (``with_tf``)           tf2_msgs/TFMessage              ``map -> camera_link``
-``/tf_static`` (``with_tf``)    tf2_msgs/TFMessage, latched     ``camera_link -> *_optical_frame``
+``/tf_static`` (see below)      tf2_msgs/TFMessage, latched     ``camera_link -> *_optical_frame``
 ``/tgsformer/meta``             std_msgs/String, latched        JSON, see below
 =============================== ============================== ===============================
 
 Frame ``i`` of the source (position in source order, frames skipped for a non-finite pose still
 count, so the timeline keeps their gap) is stamped ``start_ns + round(i * 1e9 / fps)``.
-Depth is registered to the colour camera in ScanNet (one pose for both): its frame id defaults to
-the colour optical frame. Rotations are re-orthonormalised (SVD) before the quaternion is taken.
+Depth is written as the source gives it: at its own size with its own camera_info (``K_depth``).
+When the source has the sensors' extrinsics (a SensReader export's ``extrinsic_*.txt``, a
+``.sens`` header) the depth is in its own frame ``camera_depth_optical_frame`` and ``/tf_static``
+holds ``camera_link -> camera_color_optical_frame`` and ``camera_link ->
+camera_depth_optical_frame`` (``T_color_depth`` from the extrinsics), so ``tgsformer run`` and the
+node register it with TF; otherwise it is in the colour frame. ``register_depth``
+(``--register-depth``) writes depth already registered to the colour image instead (colour size,
+``K_color``, the colour frame; :func:`tgsformer_core.geometry.depth_registration.register_depth`).
+``/tf_static`` is written with ``with_tf`` or a depth frame of its own. Rotations are
+re-orthonormalised (SVD) before the quaternion is taken.
 
 The meta JSON (also stored in ``metadata.yaml`` ``custom_data['tgsformer.meta']``, with the
 skipped frames added) holds ``format``, ``source``, ``layout``, ``scene``, ``gt`` (where the
@@ -162,6 +170,7 @@ def convert_sequence(
     compress: bool = True,
     compressed: str | None = None,
     jpeg_quality: int = 90,
+    register_depth: bool = False,
 ) -> ConvertReport:
     """Write the sequence at ``src`` as an MCAP rosbag2 bag at ``dst`` (see the module docstring).
 
@@ -175,7 +184,8 @@ def convert_sequence(
         map_frame: frame id of the pose and of the /tf parent.
         progress: show a tqdm progress bar on stderr.
         overwrite: replace an existing bag folder at ``dst`` (other things are never replaced).
-        depth_frame_id: frame id of the depth images; None = ``image_frame_id`` (registered).
+        depth_frame_id: frame id of the depth images; None = ``camera_depth_optical_frame`` when
+            the source has extrinsics (and ``register_depth`` is off), else ``image_frame_id``.
         base_frame_id: body frame between ``map`` and the optical frames in TF.
         stride: keep every ``stride``-th source frame.
         max_frames: stop after this many written frames.
@@ -186,6 +196,7 @@ def convert_sequence(
             the depth as ``compressedDepth`` (16UC1, lossless PNG) on
             ``<depth topic>/compressedDepth``, as image_transport names them.
         jpeg_quality: JPEG quality (1..95) with ``compressed="jpeg"``.
+        register_depth: write depth registered to the colour image (its size, ``K_color``, its frame).
 
     Raises:
         SourceError: the source is missing, of no known layout, or has an unreadable file.
@@ -211,8 +222,12 @@ def convert_sequence(
         raise ValueError(f"compressed: expected None or one of {list(COLOR_FORMATS)}, got {compressed!r}")
     if isinstance(jpeg_quality, bool) or not isinstance(jpeg_quality, int) or not 1 <= jpeg_quality <= 95:
         raise ValueError(f"jpeg_quality: expected an int in 1..95, got {jpeg_quality!r}")
-    depth_frame = image_frame_id if depth_frame_id is None else depth_frame_id
     seq = open_sequence(src, occscannet_root=occscannet_root)
+    T_color_depth = getattr(seq, "T_color_depth", None)
+    if depth_frame_id is not None:
+        depth_frame = depth_frame_id
+    else:
+        depth_frame = T.DEPTH_FRAME if T_color_depth is not None and not register_depth else image_frame_id
     check_destination(dst, overwrite)
 
     def stamp_of(index: int) -> int:
@@ -231,6 +246,8 @@ def convert_sequence(
         "stride": stride,
         "has_depth": seq.has_depth,
         "frames": {"map": map_frame, "color": image_frame_id, "depth": depth_frame, "base": base_frame_id},
+        "depth": "registered to colour (--register-depth)" if register_depth else "own size, camera_info and frame",
+        "T_color_depth": None if T_color_depth is None else np.asarray(T_color_depth).tolist(),
         "created_by": "bags.convert",
     }
     if compressed is not None:
@@ -264,10 +281,11 @@ def convert_sequence(
                 return msg_from_T(_orthonormal(T_parent_child), stamp_ns, parent, "TransformStamped", child)
 
             put(T.META, T.STRING_TYPE, cdr_from_msg(String(data=json.dumps(meta)), ts), start_ns, latched=True)
-            if with_tf:
+            if with_tf or depth_frame != image_frame_id:
                 statics = [transform(T_link_optical(), start_ns, base_frame_id, image_frame_id)]
                 if depth_frame != image_frame_id:
-                    statics.append(transform(T_link_optical(), start_ns, base_frame_id, depth_frame))
+                    T_cd = np.eye(4) if T_color_depth is None else np.asarray(T_color_depth)
+                    statics.append(transform(T_link_optical() @ T_cd, start_ns, base_frame_id, depth_frame))
                 put(T.TF_STATIC, T.TF_TYPE, tf_message_cdr(statics, ts), start_ns, latched=True)
             T_opt_link = np.linalg.inv(T_link_optical())
 
@@ -285,12 +303,15 @@ def convert_sequence(
                 info = msg_from_intrinsics(frame.K_color, rgb_hw, s, image_frame_id)
                 put(T.COLOR_INFO, T.CAMERA_INFO_TYPE, cdr_from_msg(info, ts), s)
                 if frame.depth_mm is not None and frame.K_depth is not None:
+                    depth_mm, K_depth = frame.depth_mm, frame.K_depth
+                    if register_depth:
+                        depth_mm, K_depth = _registered_depth_mm(frame), frame.K_color
                     if compressed is None:
-                        put(T.DEPTH_IMAGE, T.IMAGE_TYPE, cdr_from_msg(msg_from_depth_mm(frame.depth_mm, s, depth_frame), ts), s)
+                        put(T.DEPTH_IMAGE, T.IMAGE_TYPE, cdr_from_msg(msg_from_depth_mm(depth_mm, s, depth_frame), ts), s)
                     else:
-                        msg = compressed_depth_msg_from_depth_mm(frame.depth_mm, s, depth_frame)
+                        msg = compressed_depth_msg_from_depth_mm(depth_mm, s, depth_frame)
                         put(T.DEPTH_IMAGE_COMPRESSED, T.COMPRESSED_IMAGE_TYPE, cdr_from_msg(msg, ts), s)
-                    info = msg_from_intrinsics(frame.K_depth, frame.depth_mm.shape, s, depth_frame)
+                    info = msg_from_intrinsics(K_depth, depth_mm.shape, s, depth_frame)
                     put(T.DEPTH_INFO, T.CAMERA_INFO_TYPE, cdr_from_msg(info, ts), s)
                 pose = msg_from_T(_orthonormal(frame.T_world_cam), s, map_frame, "PoseStamped")
                 put(T.POSE, T.POSE_STAMPED_TYPE, cdr_from_msg(pose, ts), s)
@@ -321,10 +342,20 @@ def convert_sequence(
     )  # fmt: skip
 
 
+def _registered_depth_mm(frame: SourceFrame) -> np.ndarray:
+    """``[H, W] uint16`` mm: the frame's depth registered to its colour image (colour size)."""
+    from tgsformer_core.geometry.depth_registration import register_depth_to_image
+
+    T_cd = np.eye(4) if frame.T_color_depth is None else frame.T_color_depth
+    depth_m = frame.depth_mm.astype(np.float32) / 1000.0
+    out = register_depth_to_image(depth_m, frame.K_depth, T_cd, frame.K_color, frame.rgb.shape[:2])
+    return np.clip(np.round(out * 1000.0), 0, 65535).astype(np.uint16)
+
+
 def main(argv: Seq[str] | None = None) -> int:
     """``python -m bags.convert SRC DST [--fps F] [--tf] [--overwrite] ...``; exit 0, or 2 on bad input."""
     ap = argparse.ArgumentParser(prog="python -m bags.convert", description=__doc__.split("\n\n")[0])
-    ap.add_argument("src", type=Path, help="scene folder (posed_images / SensReader / Occ-ScanNet) or EmbodiedOcc global_occ_package/<scene>.pkl")
+    ap.add_argument("src", type=Path, help="scene folder (posed_images / SensReader / Occ-ScanNet), a ScanNet <scene>.sens file or EmbodiedOcc global_occ_package/<scene>.pkl")
     ap.add_argument("dst", type=Path, help="bag folder to create")
     ap.add_argument("--fps", type=float, default=10.0, help="frame rate of the written timeline (default 10)")
     ap.add_argument("--start-ns", type=int, default=DEFAULT_START_NS, help="stamp of source frame 0 in ns")
@@ -338,6 +369,8 @@ def main(argv: Seq[str] | None = None) -> int:
     ap.add_argument("--compressed", choices=COLOR_FORMATS, default=None,
                     help="write colour as CompressedImage (jpeg / png) on <topic>/compressed and depth as compressedDepth")
     ap.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1..95 with --compressed jpeg")
+    ap.add_argument("--register-depth", action="store_true",
+                    help="write depth registered to the colour image (colour size and camera_info) instead of at its own size, camera_info and frame")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     try:
@@ -346,6 +379,7 @@ def main(argv: Seq[str] | None = None) -> int:
             image_frame_id=args.image_frame_id, map_frame=args.map_frame, progress=not args.no_progress,
             overwrite=args.overwrite, stride=args.stride, max_frames=args.max_frames,
             occscannet_root=args.occscannet_root, compressed=args.compressed, jpeg_quality=args.jpeg_quality,
+            register_depth=args.register_depth,
         )  # fmt: skip
     except (BagsError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

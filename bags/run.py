@@ -10,7 +10,10 @@ camera_info and pose (SE(3) interpolation) through the node's own
 frame in order: ``policy="all"``), then feeds every frame to the same
 :class:`~tgsformer_core.runtime.pipeline.MappingPipeline` the node runs: the result is
 deterministic and is what the node publishes when it keeps up, and what cannot be paired is
-counted under the node's names (``dropped_no_pose``, ...). When the bag was
+counted under the node's names (``dropped_no_pose``, ...). Depth with its own camera_info
+(``depth_camera_info``, the depth topic's sibling) or in its own frame is registered to the colour
+image as the node does (``depth_registration: auto``), with ``T_color_depth`` from the bag's
+``/tf_static`` and ``/tf``; ``registered_depth`` counts those frames. When the bag was
 converted from a dataset with ground truth (``/tgsformer/meta``), the final map is scored with
 the embodied protocol (global grid, voxels observed at least once); otherwise the summary says
 ``"ground_truth": "no ground truth in this bag"`` and nothing is scored.
@@ -68,6 +71,8 @@ class RunReport:
     """What the map was scored against (the meta's ``gt`` kind), or why it was not."""
     topics: dict[str, str | None] = field(default_factory=dict)
     """The topics read: image, depth (None: not used), camera_info, pose."""
+    registered_depth: int = 0
+    """Frames whose depth was registered to the colour image (own camera_info or frame)."""
     time_jump_resets: int = 0
     """Map resets because the stamps jumped back (a looped bag), as the node does."""
     occupancy: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
@@ -90,6 +95,7 @@ class RunReport:
         }
         if self.time_jump_resets:
             out["time_jump_resets"] = self.time_jump_resets
+        out["registered_depth"] = self.registered_depth
         if self.metrics is not None:
             out["iou"] = round(100 * self.metrics["iou"], 2)
             out["miou"] = round(100 * self.metrics["miou"], 2)
@@ -153,6 +159,8 @@ def detect_topics(
       when the bag has none. ``depth_topic=None`` reads no depth.
     - camera_info: the image's sibling ``camera_info`` (``/a/b/image_raw[/compressed]`` ->
       ``/a/b/camera_info``), else the only CameraInfo without "depth" in its name.
+    - depth_camera_info: the depth topic's sibling ``camera_info``, else the only CameraInfo with
+      "depth" in its name, else None (depth taken as registered).
     - pose: a PoseStamped / PoseWithCovarianceStamped / Odometry / TransformStamped topic,
       ``/camera/pose`` first, else the only one.
 
@@ -175,6 +183,12 @@ def detect_topics(
         infos = [(t, ty) for t, ty in connections if ty == T.CAMERA_INFO_TYPE and not _is_depth_topic(t)]
         info_topic = sibling if types.get(sibling) == T.CAMERA_INFO_TYPE else _pick("camera_info", "--info-topic", infos, (T.COLOR_INFO,))
     out["camera_info"] = info_topic
+    depth_infos = [t for t, ty in connections if ty == T.CAMERA_INFO_TYPE and _is_depth_topic(t)]
+    depth_info = None
+    if depth_topic:
+        sibling = depth_topic.removesuffix("/compressedDepth").rsplit("/", 1)[0] + "/camera_info"
+        depth_info = sibling if types.get(sibling) == T.CAMERA_INFO_TYPE else (depth_infos[0] if len(depth_infos) == 1 else None)
+    out["depth_camera_info"] = depth_info
     if pose_topic == AUTO:
         poses = [(t, ty) for t, ty in connections if ty in T.POSE_TYPES]
         pose_topic = _pick("pose", "--pose-topic", poses, (T.POSE,))
@@ -193,6 +207,7 @@ def iter_bag_frames(
     skipped: dict[str, int] | None = None,
     topics_used: dict[str, str | None] | None = None,
     sync_config: FrameSyncConfig | None = None,
+    register_hw: tuple[int, int] | None = None,
 ) -> Iterator[BagFrame]:
     """Synchronised frames of ``bag`` in stamp order, decided by the node's
     :class:`~tgsformer_core.runtime.frame_sync.FrameSync` (``sync_config``, default
@@ -201,18 +216,24 @@ def iter_bag_frames(
 
     Topics as in ``detect_topics``; the ones chosen are written into ``topics_used``.
     Compressed colour / depth is decoded on arrival (FrameSync checks sizes, which a
-    CompressedImage does not carry), raw images when their frame is ready.
+    CompressedImage does not carry), raw images when their frame is ready. Depth that needs
+    registering is registered into the colour view at ``register_hw`` (default: the colour size;
+    ``run_bag``: the model's input size) and counted in ``skipped["registered_depth"]``.
     """
-    from msg_conversions.camera_info import intrinsics_from_msg
+    from msg_conversions.camera_info import depth_camera_from_msg, intrinsics_from_msg
     from msg_conversions.compressed import depth_m_from_compressed_depth_msg, rgb_from_compressed_msg
     from msg_conversions.errors import ConversionError
     from msg_conversions.images import depth_m_from_msg, rgb_from_msg
     from msg_conversions.poses import T_world_cam_from_msg, interpolate_pose
     from msg_conversions.stamps import stamp_ns_from_msg
     from tgsformer_core.runtime.frame_sync import FrameSync, Kind
+    from tgsformer_core.runtime.tf_tree import TransformTree
 
     skipped = {} if skipped is None else skipped
-    sync = FrameSync(sync_config or offline_sync_config(bool(depth_topic), slop_ns, pose_tolerance_ns), interpolate=interpolate_pose)
+    tf_tree = TransformTree(3_600 * 10**9, interpolate=interpolate_pose)  # the bag's TF, for T_color_depth
+    sync = FrameSync(
+        sync_config or offline_sync_config(bool(depth_topic), slop_ns, pose_tolerance_ns), interpolate=interpolate_pose, depth_transform=tf_tree.lookup
+    )
     compressed_rgb = compressed_depth = False
 
     def skip(kind: str) -> None:
@@ -248,6 +269,9 @@ def iter_bag_frames(
             except ConversionError:
                 skip("bad_image_data")
                 continue
+            if dm is not None and fr.needs_registration:
+                dm = fr.register_depth(dm, register_hw or fr.image_hw)
+                skip("registered_depth")
             sync.mapped(fr)
             yield BagFrame(fr.stamp_ns, rgb, fr.K, fr.T_world_cam, dm, reset_map=fr.reset_map)
 
@@ -258,10 +282,13 @@ def iter_bag_frames(
         except BagError as err:
             raise BagError(f"{bag}: {err}") from err
         image_topic, depth_topic, info_topic, pose_topic = (chosen[k] for k in ("image", "depth", "camera_info", "pose"))
+        depth_info_topic = chosen["depth_camera_info"]
         if topics_used is not None:
             topics_used.update(chosen)
         wanted = {image_topic, info_topic, pose_topic} | ({depth_topic} if depth_topic else set())
-        conns = [c for c in reader.connections if c.topic in wanted]
+        tf_topics = {c.topic for c in reader.connections if c.msgtype == T.TF_TYPE and c.topic in (T.TF, T.TF_STATIC)} if depth_topic else set()
+        extra = ({depth_info_topic} if depth_info_topic else set()) | tf_topics
+        conns = [c for c in reader.connections if c.topic in wanted | extra]
         present = {c.topic for c in conns}
         missing = sorted(t for t in wanted if t not in present)
         if missing:
@@ -278,13 +305,26 @@ def iter_bag_frames(
                 got = payload_and_hw(msg, rgb_from_compressed_msg if compressed_rgb else None, "bad_image_data")
                 if got is None:
                     continue
-                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), *got, t_ns):
+                for d in sync.add_image(stamp_ns_from_msg(msg.header.stamp), *got, t_ns, frame_id=msg.header.frame_id):
                     skip(d.reason.value)
             elif conn.topic == depth_topic:
                 got = payload_and_hw(msg, depth_m_from_compressed_depth_msg if compressed_depth else None, "bad_depth_data")
                 if got is None:
                     continue
-                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), *got)
+                sync.add_depth(stamp_ns_from_msg(msg.header.stamp), *got, frame_id=msg.header.frame_id)
+            elif conn.topic == depth_info_topic:
+                try:
+                    K, hw, dist, _ = depth_camera_from_msg(msg)
+                    sync.add_depth_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw, dist)
+                except ConversionError:
+                    skip("bad_depth_camera_info")
+            elif conn.topic in tf_topics:
+                for tr in msg.transforms:
+                    try:
+                        Tpc, stamp, parent, child = T_world_cam_from_msg(tr)
+                        tf_tree.set_transform(parent, child, Tpc, stamp, static=conn.topic == T.TF_STATIC)
+                    except (ConversionError, ValueError):
+                        skip("bad_tf")
             elif conn.topic == info_topic:
                 try:
                     K, hw = intrinsics_from_msg(msg)
@@ -342,6 +382,7 @@ def run_bag(
 
         total = len(meta["frame_ids"]) if meta and "frame_ids" in meta else None
         bar = tqdm(total=total if max_frames is None else max_frames, desc=f"run {bag.name}", unit="frame", dynamic_ncols=True)
+    topic_kw.setdefault("register_hw", tuple(pipeline.image_hw))
     for fr in iter_bag_frames(bag, skipped=report.skipped, topics_used=report.topics, **topic_kw):
         if max_frames is not None and report.frames >= max_frames:
             break
@@ -374,6 +415,7 @@ def run_bag(
             bar.set_postfix(mem=res.memory_primitives, ms=f"{report.step_ms[-1]:.0f}")
     if bar is not None:
         bar.close()
+    report.registered_depth = report.skipped.pop("registered_depth", 0)
     if gt is not None and observed is not None:
         from tgsformer_core.evaluation.evaluate import score_global
         from tgsformer_core.evaluation.metrics import SSCMetrics

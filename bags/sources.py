@@ -11,7 +11,10 @@ none matches):
 ``sensreader``
     ScanNet's SensReader export: ``color/<i>.jpg``, ``depth/<i>.png``, ``pose/<i>.txt``,
     ``intrinsic/intrinsic_color.txt``, ``intrinsic/intrinsic_depth.txt`` (names are not zero
-    padded: frames are sorted numerically).
+    padded: frames are sorted numerically), optional ``intrinsic/extrinsic_color.txt`` and
+    ``extrinsic_depth.txt`` (4x4 each, see :func:`T_color_depth_from_extrinsics`).
+``sens``
+    A ScanNet ``<scene>.sens`` file, read directly and streamed (:mod:`bags.sens`).
 ``occscannet``
     One Occ-ScanNet scene, ``<root>/gathered_data/<scene>/NNNNN.pkl`` (dict with ``cam_pose``
     4x4 camera-to-world, ``intrinsic`` of the colour image, ``img`` / ``depth_gt`` paths, and the
@@ -44,7 +47,7 @@ import numpy as np
 from bags.errors import SourceError
 from tgsformer_core.geometry.conventions import scale_intrinsics
 
-LAYOUTS = ("posed_images", "sensreader", "occscannet", "embodiedocc")
+LAYOUTS = ("posed_images", "sensreader", "occscannet", "embodiedocc", "sens")
 _DIGITS = re.compile(r"^\d+$")
 _ROTATION_TOL = 1e-3  # |R^T R - I| allowed in a source pose (ScanNet writes 6 decimals)
 
@@ -64,6 +67,8 @@ class SourceFrame:
         rgb_path: file the colour image came from.
         depth_path: file the depth image came from, or None.
         gt_path: per-frame ground-truth file (Occ-ScanNet / EmbodiedOcc pkl), or None.
+        T_color_depth: ``[4, 4] float64`` depth optical -> colour optical frame when the source
+            gives the sensors' extrinsics (ScanNet), else None (depth in the colour frame).
     """
 
     index: int
@@ -76,6 +81,7 @@ class SourceFrame:
     rgb_path: Path | None = None
     depth_path: Path | None = None
     gt_path: Path | None = None
+    T_color_depth: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -115,6 +121,8 @@ class Sequence:
     notes: list[str] = field(default_factory=list)
     skipped_frame_ids: list[str] = field(default_factory=list)
     _scaled_note_done: bool = False
+    T_color_depth: np.ndarray | None = None
+    """``[4, 4]`` depth optical -> colour optical from the source's extrinsics, or None."""
 
     def __len__(self) -> int:
         """Number of candidate frames (including those a non-finite pose will skip)."""
@@ -195,6 +203,7 @@ class Sequence:
         return SourceFrame(
             index=index, frame_id=ref.frame_id, rgb=rgb, K_color=K_color, T_world_cam=T,
             depth_mm=depth, K_depth=K_depth, rgb_path=rgb_path, depth_path=depth_path, gt_path=ref.gt_path,
+            T_color_depth=self.T_color_depth if depth is not None else None,
         )  # fmt: skip
 
 
@@ -217,6 +226,8 @@ def detect_layout(src: Path | str) -> str:
     if src.is_file():
         if src.suffix == ".pkl" and src.parent.name == "global_occ_package":
             return "embodiedocc"
+        if src.suffix == ".sens":
+            return "sens"
         raise SourceError(f"{src}: is a file; {_EXPECTED}")
     if (src / "color").is_dir() and (src / "pose").is_dir():
         return "sensreader"
@@ -250,6 +261,10 @@ def open_sequence(src: Path | str, *, occscannet_root: Path | str | None = None)
         return _open_sensreader(src)
     if layout == "occscannet":
         return _open_occscannet(src)
+    if layout == "sens":
+        from bags.sens import open_sens_sequence
+
+        return open_sens_sequence(src)  # type: ignore[return-value]  # the same interface, streamed
     return _open_embodiedocc(src, None if occscannet_root is None else Path(occscannet_root))
 
 
@@ -320,7 +335,24 @@ def _open_sensreader(src: Path) -> Sequence:
     refs = _pose_txt_refs(stems, color, depth, pose)
     has_depth = _depth_presence(refs, src)
     scene = src.name
-    return Sequence(src, "sensreader", scene, refs, K_color, K_depth, has_depth)
+    E_color, E_depth = (intr / f"extrinsic_{s}.txt" for s in ("color", "depth"))
+    T_cd = None
+    if E_color.is_file() or E_depth.is_file():
+        T_cd = T_color_depth_from_extrinsics(*(_read_matrix_txt(f, (4, 4), "extrinsics") if f.is_file() else np.eye(4) for f in (E_color, E_depth)), where=str(intr))
+    seq = Sequence(src, "sensreader", scene, refs, K_color, K_depth, has_depth, T_color_depth=T_cd)
+    return seq
+
+
+def T_color_depth_from_extrinsics(extrinsic_color: np.ndarray, extrinsic_depth: np.ndarray, where: str = "extrinsics") -> np.ndarray:
+    """ScanNet's ``extrinsic_color`` / ``extrinsic_depth`` (``[4, 4]`` each: the sensor's frame in
+    the rig's, ``T_rig_sensor``; identity in the released scans) -> ``T_color_depth [4, 4]``
+    (depth optical -> colour optical) ``= inv(E_color) @ E_depth``. A missing file counts as the
+    identity; ``SourceError`` when a matrix is not rigid or not finite."""
+    for name, E in (("extrinsic_color", extrinsic_color), ("extrinsic_depth", extrinsic_depth)):
+        if not np.isfinite(E).all():
+            raise SourceError(f"{where}: {name}: expected a finite 4x4 matrix, got {np.asarray(E).tolist()}")
+        _check_rigid(np.asarray(E, dtype=np.float64), f"{where}: {name}")
+    return np.linalg.inv(np.asarray(extrinsic_color, dtype=np.float64)) @ np.asarray(extrinsic_depth, dtype=np.float64)
 
 
 def _occ_frame_ref(root: Path, scene: str, frame_id: str, rgb_hint: Path | None, gt_path: Path | None) -> _FrameRef:

@@ -110,7 +110,9 @@ mapper:
     camera_extrinsic: ''
     # history kept per dynamic TF link  (range [0.1, 3600]; read-only: restart to change)
     tf_cache_s: 10.0
-    # drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)
+    # auto: depth whose depth/camera_info or frame differs from the colour image's is registered to it (reprojected with TF between the two optical frames, nearest surface per pixel; a missing transform is dropped_depth_no_transform); off: depth is taken as registered (same aspect required, the behaviour before registration); require_aligned: such depth is dropped (dropped_depth_unregistered)
+    depth_registration: auto
+    # depth without its own depth/camera_info (nothing to register it with) whose frame_id differs from the colour image's is dropped unless TF shows the frames coincide (dropped_depth_unregistered)
     require_registered_depth: true
     # camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K
     intrinsics_source: P

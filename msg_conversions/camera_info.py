@@ -165,3 +165,29 @@ def camera_matrix_from_msg(msg: Any, source: str = "P") -> tuple[np.ndarray, tup
             f"{'P' if source == 'P' else 'K'} is used; feed the rectified image (image_rect / image_rect_color) so the pixels match it"
         )
     return K, hw, note
+
+
+PLUMB_BOB_MODELS = ("plumb_bob", "rational_polynomial")
+"""Distortion models whose first five coefficients are (k1, k2, p1, p2, k3)."""
+
+
+def depth_camera_from_msg(msg: Any) -> tuple[np.ndarray, tuple[int, int], np.ndarray | None, str | None]:
+    """The depth image's own CameraInfo -> ``(K [3, 3], (H, W), dist [5] or None, note or None)``.
+
+    A raw depth image is in the depth camera's own (possibly distorted) pixels, so ``K`` is used
+    (not ``P``) with its ``plumb_bob`` coefficients (k1, k2, p1, p2, k3) for registration; a
+    ``rational_polynomial`` model keeps its first five (the rest are ignored, said in the note),
+    another model with non-zero coefficients is taken as undistorted (said in the note)."""
+    K, hw, _ = camera_matrix_from_msg(msg, "K")
+    d = np.asarray(msg.d, dtype=np.float64).reshape(-1)
+    if not d.size or not np.any(d != 0.0):
+        return K, hw, None, None
+    if not np.isfinite(d).all():
+        raise ConversionError("d", "finite distortion coefficients", d.tolist())
+    model = str(msg.distortion_model)
+    if model in PLUMB_BOB_MODELS:
+        dist = np.zeros(5)
+        dist[: min(5, d.size)] = d[:5]
+        note = None if model == "plumb_bob" or not np.any(d[5:]) else f"depth camera_info {model!r}: only k1, k2, p1, p2, k3 are used for registration"
+        return K, hw, dist, note
+    return K, hw, None, f"depth camera_info distortion model {model!r} is not supported for registration: its coefficients are ignored"

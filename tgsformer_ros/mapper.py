@@ -1,7 +1,9 @@
 """The TGSFormer mapper node: posed RGB(-D) frames in, semantic occupancy out.
 
-Inputs (relative names, remap them): ``image`` (sensor_msgs/Image), ``depth`` (sensor_msgs/Image,
-registered to ``image``; needed by the ``tiny`` preset), ``camera_info`` (of ``image``; its ``P``)
+Inputs (relative names, remap them): ``image`` (sensor_msgs/Image), ``depth`` (sensor_msgs/Image;
+needed by the ``tiny`` preset), ``depth/camera_info`` (of ``depth``: with ``depth_registration:
+auto`` depth in its own optical frame or with its own intrinsics is registered to ``image`` using
+TF between the two optical frames), ``camera_info`` (of ``image``; its ``P``)
 and the camera pose: ``pose_source: topic`` reads ``pose`` (``pose_type``: PoseStamped |
 PoseWithCovarianceStamped | Odometry | TransformStamped), composed with TF when its header frame
 is not ``map_frame`` or its child frame is not the camera; ``pose_source: tf`` looks up
@@ -62,7 +64,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from msg_conversions.camera_info import camera_matrix_from_msg, scale_intrinsics
+from msg_conversions.camera_info import camera_matrix_from_msg, depth_camera_from_msg, scale_intrinsics
 from msg_conversions.compressed import raw_depth_from_compressed_depth_msg, rgb_from_compressed_msg
 from msg_conversions.errors import ConversionError
 from msg_conversions.images import bytes_per_pixel, depth_m_from_msg, msg_from_depth_m, msg_from_depth_mm, msg_from_rgb, rgb_from_msg
@@ -223,13 +225,18 @@ class MapperNode(Node):
         self.problems = ProblemLog(self.get_logger(), self.cfg.log_period_s)
         self._init_tf()
         self.sync = FrameSync(
-            self.cfg.sync_config(pipeline.needs_depth), interpolate=interpolate_pose, camera_pose=self._camera_pose, tf_only=self.cfg.pose_source == "tf"
+            self.cfg.sync_config(pipeline.needs_depth),
+            interpolate=interpolate_pose,
+            camera_pose=self._camera_pose,
+            tf_only=self.cfg.pose_source == "tf",
+            depth_transform=self._tf_lookup,
         )
         self.free_space = FreeSpace2D(self.cfg.projection_resolution_m, self.cfg.projection_min_z_m, self.cfg.projection_max_z_m)
         self._projected_prev = None
         self.store = MapStore(pipeline, self._model_lock, self.get_logger())
         self.pose_gate = PoseGate(self.cfg.max_speed_m_s, self.cfg.max_jump_m, self.cfg.relocalize_frames)
         self._last_map_wall = 0.0
+        self._registration_ms = 0.0  # the last frame's depth registration (diagnostics)
         self._init_map_dir()
         if self.cfg.load_map_on_start and self.cfg.map_path:
             try:
@@ -332,6 +339,7 @@ class MapperNode(Node):
         else:
             self._sub("depth", Image, self._on_depth, qos)
         self._sub("camera_info", CameraInfo, self._on_camera_info, qos)
+        self._sub("depth/camera_info", CameraInfo, self._on_depth_camera_info, qos, count_as="depth_camera_info")
         if self.cfg.pose_source == "topic":
             self._sub("pose", POSE_MSG_TYPES[self.cfg.pose_type], self._on_pose, qos)
 
@@ -364,7 +372,8 @@ class MapperNode(Node):
                 f"image dropped: {msg.width}x{msg.height} {msg.encoding} with step {msg.step} needs {msg.step * msg.height} bytes, got {len(msg.data)}",
             )
             return
-        for d in self.sync.add_image(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), time.monotonic_ns(), nbytes=len(msg.data)):
+        stamp_ns = stamp_ns_from_msg(msg.header.stamp)
+        for d in self.sync.add_image(stamp_ns, msg, (msg.height, msg.width), time.monotonic_ns(), nbytes=len(msg.data), frame_id=msg.header.frame_id):
             self._warn(d.reason.value, d.detail)
         self._worker.wake()
 
@@ -406,7 +415,20 @@ class MapperNode(Node):
             return
         if self._oversize("depth", msg):
             return
-        self.sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), nbytes=len(msg.data))
+        self.sync.add_depth(stamp_ns_from_msg(msg.header.stamp), msg, (msg.height, msg.width), nbytes=len(msg.data), frame_id=msg.header.frame_id)
+        self._worker.wake()
+
+    def _on_depth_camera_info(self, msg: CameraInfo) -> None:
+        """The depth image's own camera_info (its ``K`` and plumb_bob ``D``: registration input)."""
+        self.health.received("depth_camera_info")
+        try:
+            K, hw, dist, note = depth_camera_from_msg(msg)
+        except ConversionError as e:
+            self._warn("bad_depth_camera_info", f"depth camera_info dropped: {e}")
+            return
+        if note:
+            self._log_once("depth_distortion", note + " (logged once)")
+        self.sync.add_depth_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw, dist)
         self._worker.wake()
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
@@ -525,6 +547,8 @@ class MapperNode(Node):
             "frame_policy": self.cfg.frame_policy,
             "pose_source": self.cfg.pose_source,
             "received_tf": self.tf.received if self.tf is not None else 0,
+            "depth_registration": self.cfg.depth_registration,
+            "depth_registration_ms": round(self._registration_ms, 2),
             "free_cells": len(self.free_space),
             **self._map_values(),
         }
@@ -573,7 +597,14 @@ class MapperNode(Node):
         return True
 
     def _map_frame(self, fr: SyncedFrame) -> None:
-        if fr.depth is not None and self.cfg.require_registered_depth:
+        if fr.depth is not None and fr.depth_K is None and self.cfg.depth_registration != "off" and not self.sync.has_depth_camera_info:
+            self.health.count("depth_without_camera_info")
+            self._log_once(
+                "depth_without_camera_info",
+                f"depth arrives without its camera_info on {self.resolve_topic_name('depth/camera_info')}: it is taken as registered to the colour image "
+                "(publish or remap depth/camera_info so depth in its own frame or with its own intrinsics can be registered; logged once)",
+            )
+        if fr.depth is not None and not fr.needs_registration and self.cfg.require_registered_depth:
             problem = depth_registration_problem(fr.depth.header.frame_id, fr.image.header.frame_id, self._tf_lookup if self.tf else None, fr.stamp_ns)
             if problem:
                 self._warn(Reason.DEPTH_UNREGISTERED.value, f"frame dropped: {problem}")
@@ -584,6 +615,11 @@ class MapperNode(Node):
         except ConversionError as e:
             self._warn("bad_image_data", f"image dropped: {e}")
             return
+        if depth is not None and fr.needs_registration:
+            t_reg = time.monotonic()
+            depth = fr.register_depth(depth, self.pipeline.image_hw)
+            self.health.count("registered_depth")
+            self._registration_ms = (time.monotonic() - t_reg) * 1e3
         if fr.reset_map:
             with self._model_lock:
                 self.pipeline.reset()

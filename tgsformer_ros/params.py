@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from tgsformer_core.runtime.frame_sync import POLICIES, FrameSyncConfig
+from tgsformer_core.runtime.frame_sync import DEPTH_REGISTRATION_MODES, POLICIES, FrameSyncConfig
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "TransformStamped")
 POSE_SOURCES = ("topic", "tf")
@@ -131,7 +131,8 @@ class MapperConfig:
     camera_frame: str = _p("", "the camera's optical frame for TF lookups; empty = the image's header.frame_id", None, True)
     camera_extrinsic: str = _p("", "'x y z qx qy qz qw': the camera optical frame in the pose topic's child frame (e.g. base_link), used when TF does not have that link; empty = TF only", _extrinsic_check, True)
     tf_cache_s: float = _p(10.0, "history kept per dynamic TF link", None, True, (0.1, 3_600.0))
-    require_registered_depth: bool = _p(True, "drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)")
+    depth_registration: str = _p("auto", "auto: depth whose depth/camera_info or frame differs from the colour image's is registered to it (reprojected with TF between the two optical frames, nearest surface per pixel; a missing transform is dropped_depth_no_transform); off: depth is taken as registered (same aspect required, the behaviour before registration); require_aligned: such depth is dropped (dropped_depth_unregistered)", _choice(DEPTH_REGISTRATION_MODES))
+    require_registered_depth: bool = _p(True, "depth without its own depth/camera_info (nothing to register it with) whose frame_id differs from the colour image's is dropped unless TF shows the frames coincide (dropped_depth_unregistered)")
     intrinsics_source: str = _p("P", "camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K", _choice(INTRINSICS_SOURCES))
     publish_projected_map: bool = _p(True, "publish ~/projected_map (nav_msgs/OccupancyGrid, latched) and ~/projected_map_updates every map_publish_period_s")
     projection_min_z_m: float = _p(0.1, "lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free", None, False, (-100.0, 100.0))
@@ -162,7 +163,7 @@ class MapperConfig:
             max_future_s=self.max_future_s, pose_tolerance_s=self.pose_tolerance_s, pose_wait_s=self.pose_wait_s,
             pose_buffer_s=self.pose_buffer_s, sync_slop_s=self.sync_slop_s, time_jump_back_s=self.time_jump_back_s,
             keyframe_min_translation_m=self.keyframe_min_translation_m, keyframe_min_rotation_deg=self.keyframe_min_rotation_deg,
-            needs_depth=needs_depth, max_buffer_bytes=self.max_buffer_bytes,
+            needs_depth=needs_depth, max_buffer_bytes=self.max_buffer_bytes, depth_registration=self.depth_registration,
         )  # fmt: skip
 
 

@@ -199,14 +199,9 @@ def _dump(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
-    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
-    count of occupied target voxels) for the split lists."""
-    out_dir = Path(out_dir)
-    occ_root = out_dir / "occscannet"
-    emb_root = out_dir / "scene_occ"
-    name = scene_name(split, index)
-    phase = embodied_phase(split)
+def scene_room_and_poses(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[np.random.Generator, Room, list[np.ndarray], str]:
+    """``(rng, room, poses, shape)`` of one scene as :func:`generate_scene` draws them (the rng
+    left where rendering continues): render the same room from other cameras (tests do)."""
     rng = scene_rng(seed, split, index)
     shapes = tuple(cfg.room_shapes)
     if len(shapes) == 1:
@@ -218,6 +213,18 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
     room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape)
     poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
+    return rng, room, poses, shape
+
+
+def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
+    """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
+    count of occupied target voxels) for the split lists."""
+    out_dir = Path(out_dir)
+    occ_root = out_dir / "occscannet"
+    emb_root = out_dir / "scene_occ"
+    name = scene_name(split, index)
+    phase = embodied_phase(split)
+    rng, room, poses, shape = scene_room_and_poses(split, index, seed, cfg)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
