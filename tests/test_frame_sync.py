@@ -381,6 +381,15 @@ def test_aligned_depth_takes_the_old_path_and_the_modes_off_and_require_aligned(
     bad = make()
     feed_own_depth(bad, T0, depth_frame="color_optical", depth_hw=(60, 80))  # depth camera_info of another size
     assert kinds(bad.poll(T0, 0)) == [(Kind.DROP, Reason.SIZE_MISMATCH)]
+    # a depth whose own camera_info is late waits for it rather than take an older one of another size
+    sync.add_depth(T0 + S, "depth 60x80", (60, 80), frame_id="color_optical")
+    sync.add_camera_info(T0 + S, K, HW)
+    sync.add_pose(T0 + S, pose())
+    sync.add_image(T0 + S, "image", HW, 0, frame_id="color_optical")
+    sync.add_depth_camera_info(T0, K_DEPTH, (48, 64))  # (the older one, another size)
+    assert kinds(sync.poll(T0 + S, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    sync.add_depth_camera_info(T0 + S, K / 2 + np.diag([0, 0, 0.5]), (60, 80))
+    assert not ready(sync.poll(T0 + S, 0)).needs_registration
     with pytest.raises(InputError, match="depth_registration"):
         FrameSyncConfig(depth_registration="maybe")
 

@@ -622,7 +622,11 @@ class FrameSync:
             return None if same_aspect else Decision(Kind.DROP, stamp, *aspect)
         d_frame, c_frame = depth.frame_id.lstrip("/"), item.frame_id.lstrip("/")
         same_frame = not d_frame or not c_frame or d_frame == c_frame
-        dinfo = self._nearest(self._depth_infos, depth.stamp_ns) or (self._depth_infos[-1] if self._depth_infos else None)
+        dinfo = self._nearest(self._depth_infos, depth.stamp_ns)
+        if dinfo is None and self._depth_infos:
+            dinfo = self._depth_infos[-1]
+            if dinfo.hw != depth.hw and not timed_out:  # this depth's own camera_info may still be in flight
+                return (Reason.SIZE_MISMATCH, f"depth is {depth.hw[1]}x{depth.hw[0]} but its newest camera_info says {dinfo.hw[1]}x{dinfo.hw[0]}")
         if dinfo is None:
             if same_aspect and (same_frame or timed_out):
                 return None  # no depth camera_info: taken as registered, as before (the node checks frames)
