@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from _busy import BusyNeighbour  # noqa: E402
+from _busy import BusyNeighbour
 
 
 def rss_mb() -> float:

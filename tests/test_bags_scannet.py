@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from _scannet_fixtures import COLOR_HW, DEPTH_HW, K4, K_COLOR, K_DEPTH, ground_truth, render_native, room_scene, score, write_export
 
 N_FRAMES = 8
@@ -53,9 +52,10 @@ def write_scene_sens(path: Path, frames: list[dict], lost=LOST, **kw) -> Path:
 
 
 def test_native_export_converts_keeps_depth_own_and_maps_every_posed_frame_within_005_iou_of_exact_43(scene, pipeline, tmp_path):
+    from _bag_read import read_topics
+
     from bags.convert import convert_sequence
     from bags.run import run_bag
-    from tests_helpers_read import read_topics
 
     results = {}
     for name in ("native", "exact43"):
@@ -79,8 +79,9 @@ def test_native_export_converts_keeps_depth_own_and_maps_every_posed_frame_withi
 
 
 def test_register_depth_flag_writes_depth_registered_to_colour(scene, tmp_path):
+    from _bag_read import read_topics
+
     from bags.convert import main
-    from tests_helpers_read import read_topics
 
     assert main([str(scene["native"]), str(tmp_path / "bag"), "--register-depth", "--max-frames", "2", "--no-progress"]) == 0
     msgs = read_topics(tmp_path / "bag")
