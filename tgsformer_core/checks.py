@@ -44,6 +44,17 @@ def check_in_range(name: str, value: Any, lo: float, hi: float, *, error: type[E
     return v
 
 
+def check_image_hw(image_hw: Sequence[int], name: str = "image_hw") -> tuple[int, int]:
+    """``(H, W)`` as positive ints, or an :class:`InputError` naming ``name``."""
+    try:
+        H, W = (int(s) for s in image_hw)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected (H, W) positive ints, got {image_hw!r}") from None
+    if H <= 0 or W <= 0:
+        raise InputError(f"{name}: expected (H, W) positive ints, got {image_hw!r}")
+    return H, W
+
+
 def check_shape(name: str, x: Any, shape: Sequence[int | None], *, error: type[Exception] = InputError) -> None:
     """``x.shape`` matches ``shape`` (``None`` = any size along that axis); a value without a
     ``shape`` raises ``TypeError``."""

@@ -420,27 +420,32 @@ class MapperNode(Node):
 
     def _on_depth_camera_info(self, msg: CameraInfo) -> None:
         """The depth image's own camera_info (its ``K`` and plumb_bob ``D``: registration input)."""
-        self.health.received("depth_camera_info")
-        try:
-            K, hw, dist, note = depth_camera_from_msg(msg)
-        except ConversionError as e:
-            self._warn("bad_depth_camera_info", f"depth camera_info dropped: {e}")
-            return
-        if note:
-            self._log_once("depth_distortion", note + " (logged once)")
-        self.sync.add_depth_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw, dist)
-        self._worker.wake()
+
+        def parse(m):
+            K, hw, dist, note = depth_camera_from_msg(m)
+            return (K, hw, dist), note
+
+        self._take_camera_info(msg, "depth_camera_info", parse, self.sync.add_depth_camera_info)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        self.health.received("camera_info")
+        def parse(m):
+            K, hw, note = camera_matrix_from_msg(m, self.cfg.intrinsics_source)
+            return (K, hw), note
+
+        self._take_camera_info(msg, "camera_info", parse, self.sync.add_camera_info)
+
+    def _take_camera_info(self, msg: CameraInfo, kind: str, parse, add) -> None:
+        """Count, convert (``parse(msg) -> (args, note)``; a bad one is ``bad_<kind>``), log a
+        distortion note once, and hand ``(stamp, *args)`` to the sync (``add``)."""
+        self.health.received(kind)
         try:
-            K, hw, note = camera_matrix_from_msg(msg, self.cfg.intrinsics_source)
+            args, note = parse(msg)
         except ConversionError as e:
-            self._warn("bad_camera_info", f"camera_info dropped: {e}")
+            self._warn(f"bad_{kind}", f"{kind.replace('depth_', 'depth ')} dropped: {e}")
             return
         if note:
-            self._log_once("camera_distortion", note + " (logged once)")
-        self.sync.add_camera_info(stamp_ns_from_msg(msg.header.stamp), K, hw)
+            self._log_once(f"{kind}_distortion", note + " (logged once)")
+        add(stamp_ns_from_msg(msg.header.stamp), *args)
         self._worker.wake()
 
     def _on_pose(self, msg) -> None:

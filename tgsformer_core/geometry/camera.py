@@ -3,22 +3,11 @@ y down), shared by the memory's field-of-view query and the metrics' frustum mas
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from torch import Tensor
 
-from tgsformer_core.errors import InputError
+from tgsformer_core.checks import check_image_hw
 
-
-def check_image_hw(image_hw: Sequence[int]) -> tuple[int, int]:
-    """``(H, W)`` as positive ints, or a ``ValueError`` naming ``image_hw``."""
-    try:
-        H, W = (int(s) for s in image_hw)
-    except (TypeError, ValueError):
-        raise InputError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}") from None
-    if H <= 0 or W <= 0:
-        raise InputError(f"image_hw: expected (H, W) positive ints, got {image_hw!r}")
-    return H, W
+__all__ = ["check_image_hw", "in_frustum", "project_to_image"]
 
 
 def project_to_image(

@@ -34,6 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from tgsformer_core.checks import check_image_hw as _check_hw
 from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.conventions import scale_intrinsics
 
@@ -69,16 +70,6 @@ def _check_dist(dist) -> np.ndarray | None:
     if d.size not in (4, 5) or not np.isfinite(d).all():
         raise InputError(f"dist_depth: expected plumb_bob coefficients (k1, k2, p1, p2[, k3]), got {d.tolist()}")
     return np.concatenate([d, np.zeros(5 - d.size)])
-
-
-def _check_hw(hw, name: str) -> tuple[int, int]:
-    try:
-        H, W = (int(v) for v in hw)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected (H, W) positive ints, got {hw!r}") from None
-    if H <= 0 or W <= 0:
-        raise InputError(f"{name}: expected (H, W) positive ints, got {hw!r}")
-    return H, W
 
 
 def _check_T(T) -> np.ndarray:

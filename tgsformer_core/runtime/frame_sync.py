@@ -278,10 +278,7 @@ class _Depth:
 
 
 @dataclass
-class _DepthInfo:
-    stamp_ns: int
-    K: np.ndarray
-    hw: tuple[int, int]
+class _DepthInfo(_Info):
     dist: np.ndarray | None = None
 
 
