@@ -625,7 +625,7 @@ class FrameSync:
             if dinfo.hw != depth.hw and not timed_out:  # this depth's own camera_info may still be in flight
                 return (Reason.SIZE_MISMATCH, f"depth is {depth.hw[1]}x{depth.hw[0]} but its newest camera_info says {dinfo.hw[1]}x{dinfo.hw[0]}")
         if dinfo is None:
-            if same_aspect and (same_frame or timed_out):
+            if same_aspect:
                 return None  # no depth camera_info: taken as registered, as before (the node checks frames)
             if timed_out:
                 return Decision(Kind.DROP, stamp, aspect[0], aspect[1] + " and no depth camera_info arrived to register it")
