@@ -136,7 +136,7 @@ def test_foreign_bag_runs_with_detected_topics_and_says_no_ground_truth(bags, pi
     assert read_bag_meta(bags["foreign"]) is None  # no meta topic: was a TypeError before
     rep = _run(bags["foreign"], pipeline)
     assert rep.frames == FRAMES and not rep.skipped, rep.skipped
-    assert rep.topics == FOREIGN
+    assert rep.topics == {**FOREIGN, "depth_camera_info": "/rs/aligned_depth_to_color/camera_info"}  # the depth topic's sibling
     assert rep.metrics is None
     s = rep.summary()
     assert s["ground_truth"] == "no ground truth in this bag" and "iou" not in s
@@ -185,7 +185,7 @@ def test_topic_flags_and_ambiguity(bags, pipeline):
     with pytest.raises(BagError, match=r"several colour image topics.*--image-topic"):
         detect_topics(conns)
     got = detect_topics(conns, image_topic="/a/color/image_raw")
-    assert got == {"image": "/a/color/image_raw", "depth": None, "camera_info": "/a/color/camera_info", "pose": "/pose"}
+    assert got == {"image": "/a/color/image_raw", "depth": None, "camera_info": "/a/color/camera_info", "pose": "/pose", "depth_camera_info": None}
     with pytest.raises(BagError, match="no pose topic"):
         detect_topics(conns[:3], image_topic="/a/color/image_raw")
     # explicit flags on the foreign bag, and no depth at all
