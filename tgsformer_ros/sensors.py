@@ -4,8 +4,11 @@ The model takes depth *registered* to the colour image: the same optical frame, 
 view (any size of the same aspect; it is resized with nearest neighbour). A RealSense gives that
 on ``aligned_depth_to_color/image_raw`` (frame_id = the colour optical frame); its raw
 ``depth/image_rect_raw`` is in ``camera_depth_optical_frame``, a few centimetres away with a
-different field of view, and would put every depth pixel in the wrong place. Such depth is
-dropped (``dropped_depth_unregistered``) with the reason, unless TF says the two frames coincide.
+different field of view, and would put every depth pixel in the wrong place. With its own
+``depth/camera_info`` the node registers such depth (``depth_registration: auto``,
+:mod:`tgsformer_core.geometry.depth_registration`); without one there is nothing to register it
+with, and it is dropped (``dropped_depth_unregistered``) with the reason, unless TF says the two
+frames coincide.
 """
 
 from __future__ import annotations
@@ -30,7 +33,10 @@ def depth_registration_problem(depth_frame: str, image_frame: str, lookup: Calla
     d, c = depth_frame.lstrip("/"), image_frame.lstrip("/")
     if not d or not c or d == c:
         return None
-    fix = "subscribe the depth registered to colour (RealSense: align_depth.enable:=true, aligned_depth_to_color/image_raw; or depth_image_proc/register), or set require_registered_depth:=false"
+    fix = (
+        "remap depth/camera_info to the depth camera's camera_info so the node registers it (depth_registration:=auto), or "
+        "subscribe the depth registered to colour (RealSense: align_depth.enable:=true, aligned_depth_to_color/image_raw; or depth_image_proc/register), or set require_registered_depth:=false"
+    )
     if lookup is None:
         return f"depth is in frame '{d}' but the colour image in '{c}', and there is no TF to show they coincide: {fix}"
     try:
