@@ -1,6 +1,7 @@
 """The node registers depth that is not aligned to colour, over real DDS (the mapper in its own
 process, ``tgsformer play`` publishing converted bags), with default ``depth_registration: auto``:
 
+0. the aligned stream without its depth camera_info: mapped as before, warned about once;
 1. a robot stream: depth 640x480 in its own optical frame with its own camera_info, colour
    1280x720, a static TF between the two (``/tf_static``): first played without ``/tf_static``
    (every frame ``dropped_depth_no_transform``), then with it (every frame mapped);
@@ -70,7 +71,7 @@ def bags(tmp_path_factory):
     aligned = write_robot(root / "aligned" / "robot", room, poses, rng, aligned=True)
     scannet = write_export(root / "sn" / "scene0000_00", render_native(room, poses, rng), lost=(1,))
     out = {"root": root}
-    for i, (name, src) in enumerate((("no_tf", own), ("own", own), ("aligned", aligned), ("scannet", scannet))):
+    for i, (name, src) in enumerate((("no_info", aligned), ("no_tf", own), ("own", own), ("aligned", aligned), ("scannet", scannet))):
         out[name] = convert_sequence(src, root / f"bag_{name}", fps=1.0, start_ns=S + i * 100 * 10**9, progress=False)
     return out
 
@@ -116,14 +117,18 @@ def test_node_registers_own_frame_depth_drops_without_tf_and_maps_scannet_native
             def play(name, expect_frames, topics=None):
                 n0 = len(clouds)
                 player = BagPlayer(root / f"bag_{name}", node=node, remap=REMAP, rate=0.5, publish_clock=True, services=False, topics=topics)
-                player.wait_for_subscribers(timeout_s=30, topics=list(REMAP.values()))
+                player.wait_for_subscribers(timeout_s=30, topics=[REMAP[t] for t in (topics or REMAP) if t in REMAP])
                 time.sleep(0.5)
                 player.play()
-                wait_for(lambda: len(clouds) >= n0 + expect_frames, 60, proc, f"occupancy of {name}")
+                wait_for(lambda: len(clouds) >= n0 + max(expect_frames, 1), 60 if expect_frames else 8, proc, f"occupancy of {name}")
                 time.sleep(3.0)  # diagnostics of the last frames
 
+            play("no_info", N, topics=[t for t in REMAP if t != "/camera/depth/camera_info"])  # aligned depth, no camera_info
+            assert len(clouds) == N and int(diag.get("depth_without_camera_info", 0)) == N, diag
+            assert log_path.read_text().count("depth arrives without its camera_info") == 1  # warned once
+            assert call(node, Trigger, f"/{NODE}/reset").success
             play("no_tf", 0, topics=[t for t in REMAP] + ["/tgsformer/meta"])  # no /tf_static: nothing to register with
-            assert not clouds and int(diag.get("dropped_depth_no_transform", 0)) == N, (diag, log_path.read_text()[-3000:])
+            assert len(clouds) == N and int(diag.get("dropped_depth_no_transform", 0)) == N, (diag, log_path.read_text()[-3000:])
             play("own", N)
             assert int(diag.get("registered_depth", 0)) == N, diag
             assert call(node, Trigger, f"/{NODE}/reset").success
