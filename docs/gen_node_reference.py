@@ -43,7 +43,11 @@ LAUNCH_FILE = "launch/mapper.launch.py"
 INTERFACE_DOCS: dict[tuple[str, str], tuple[str, str]] = {
     ("sub", "image"): ("`image_transport:=raw` (default)", "colour image (rgb8 / bgr8 / rgba8 / bgra8 / mono8)"),
     ("sub", "image/compressed"): ("`image_transport:=compressed`", "colour as image_transport publishes it (JPEG / PNG), decoded on arrival"),
-    ("sub", "depth"): ("`depth_transport:=raw` (default)", "depth registered to the colour image: 16UC1 (mm) or 32FC1 (m); the `tiny` preset needs it"),
+    ("sub", "depth"): (
+        "`depth_transport:=raw` (default)",
+        "depth, 16UC1 (mm) or 32FC1 (m): aligned to the colour image, or in its own optical frame with `depth/camera_info` (registered through TF, `depth_registration`); the `tiny` preset needs it",
+    ),
+    ("sub", "depth/camera_info"): ("always", "camera_info of `depth` (its K, size, distortion, frame): depth that differs from colour is registered to it (docs/scannet.md)"),
     ("sub", "depth/compressedDepth"): ("`depth_transport:=compressedDepth`", "image_transport's compressedDepth (PNG with its header), decoded on arrival"),
     ("sub", "camera_info"): ("always", "camera_info of `image`; its `P` is used (`intrinsics_source:=K` for `K`)"),
     ("sub", "pose"): ("`pose_source:=topic` (default)", "the camera pose (or a body pose composed with TF / `camera_extrinsic`); type per `pose_type`"),

@@ -215,6 +215,14 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
     return build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape), rng
 
 
+def scene_room_and_poses(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[np.random.Generator, Room, list[np.ndarray], str]:
+    """``(rng, room, poses, shape)`` of one scene as :func:`generate_scene` draws them (the rng
+    left where rendering continues): render the same room from other cameras (tests do)."""
+    room, rng = scene_room(split, index, seed, cfg)
+    poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
+    return rng, room, poses, room.shape
+
+
 def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
     """Draw, render and write one scene. Returns ``{"scene", "frames", "occupied"}`` (per frame
     count of occupied target voxels) for the split lists."""
@@ -223,9 +231,7 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
     emb_root = out_dir / "scene_occ"
     name = scene_name(split, index)
     phase = embodied_phase(split)
-    room, rng = scene_room(split, index, seed, cfg)
-    shape = room.shape
-    poses = camera_trajectory(room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights)
+    rng, room, poses, shape = scene_room_and_poses(split, index, seed, cfg)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
