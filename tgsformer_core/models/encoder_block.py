@@ -175,11 +175,11 @@ class SparseSelfEncoding(nn.Module):
 
 
 def _native_deformable_applies(feats: list[Tensor], grid: Tensor, weights: Tensor) -> bool:
-    """The C sampler computes float32 on the CPU and records no autograd graph."""
+    """The C sampler computes float32 on the CPU, at most 1,024 channels, and records no autograd graph."""
     tensors = [*feats, grid, weights]
     if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
         return False
-    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors) and weights.shape[1] <= 64
+    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors) and feats[0].shape[-3] <= 1024
 
 
 def _deformable_sample_native(feats_hwc: list[Tensor], grid: Tensor, weights: Tensor) -> Tensor | None:
