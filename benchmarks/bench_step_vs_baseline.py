@@ -3,18 +3,21 @@
 What is timed is what ``tgsformer run`` reports as ``step_ms``: per frame, ``make_frame`` +
 ``MappingPipeline.process`` (the node's per-frame path) with the shipped model, over every frame of
 one synthetic room bag (the demo's room, ``--frames`` long). The previous implementation runs from a ``git
-worktree`` of ``--baseline`` (default a51de83, before the speed work) created under the temporary
-folder, in a subprocess with ``PYTHONPATH`` pointing at it, through the same per-frame loop as
+worktree`` of each ``--baseline`` commit (default a51de83, before the speed work, and 97b7449, after
+it: the release the next speed issue measures against) created under the temporary folder, in a subprocess with ``PYTHONPATH`` pointing at it, through the same per-frame loop as
 ``bags.run.run_bag`` (timed the same way); this checkout runs the same way, after the thread set-up
-of ``tgsformer run`` (``--threads``; the baseline has none and uses torch's default).
+of ``tgsformer run`` (``--threads``; a baseline without that set-up, like a51de83, uses torch's default;
+one with it, like 97b7449, runs its own default, one thread).
 
 Each configuration runs ``quiet`` and ``busy`` (a second process keeps one core busy with a fixed
 Python busy loop, started before and stopped after the run). Configurations are interleaved
 (A B A B ...) for ``--rounds`` rounds and medians are reported, because other work on a shared
 machine drifts over minutes. Printed: a markdown table of median step p50 / p95 per configuration
-and condition, and the ratios baseline / new and busy / quiet.
+and condition, the process CPU time per step, and the ratios busy / quiet and this / each baseline
+(step p50 quiet and busy, CPU p50).
 
-    .venv/bin/python benchmarks/bench_step_vs_baseline.py                # a51de83 vs this checkout
+    .venv/bin/python benchmarks/bench_step_vs_baseline.py                # a51de83 and 97b7449 vs this checkout
+    .venv/bin/python benchmarks/bench_step_vs_baseline.py --baseline 97b7449 --new-threads 0
     .venv/bin/python benchmarks/bench_step_vs_baseline.py --rounds 5 --keep-baseline
 """
 
@@ -106,7 +109,7 @@ def _pct(values: list[float], q: float) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--baseline", default="a51de83", help="commit of the previous implementation")
+    ap.add_argument("--baseline", nargs="+", default=["a51de83", "97b7449"], help="commits of previous implementations")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (A B A B ...)")
     ap.add_argument("--frames", type=int, default=20, help="frames of the synthetic room bag")
     ap.add_argument("--warmup", type=int, default=2, help="first frames of each run left out of the percentiles")
@@ -120,10 +123,13 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_step_"))
     work.mkdir(parents=True, exist_ok=True)
     bag = make_bag(work / "room", args.frames)
-    tree = baseline_tree(args.baseline, work)
-    configs: list[tuple[str, Path, int, dict[str, str]]] = [(f"{args.baseline} (torch default threads)", tree, 0, {})]
-    if args.baseline_one_thread:
-        configs.append((f"{args.baseline} OMP_NUM_THREADS=1", tree, 0, {"OMP_NUM_THREADS": "1"}))
+    trees = [baseline_tree(b, work) for b in args.baseline]
+    configs: list[tuple[str, Path, int, dict[str, str]]] = []
+    for b, tree in zip(args.baseline, trees):
+        own = (tree / "tgsformer_core" / "runtime" / "threads.py").is_file()
+        configs.append((f"{b} ({'its default threads' if own else 'torch default threads'})", tree, 0, {}))
+        if args.baseline_one_thread and not own:
+            configs.append((f"{b} OMP_NUM_THREADS=1", tree, 0, {"OMP_NUM_THREADS": "1"}))
     for t in args.new_threads:
         configs.append((f"this checkout --threads {t}" + (" (default)" if t == 0 else ""), Path(args.new), t, {}))
     results: dict[tuple[str, str], list[dict]] = {}
@@ -148,23 +154,28 @@ def main(argv: list[str] | None = None) -> int:
         bar.close()
     finally:
         if not args.keep_baseline:
-            remove_tree(tree)
+            for tree in trees:
+                remove_tree(tree)
 
     def med(name: str, cond: str, key: str) -> float:
         return statistics.median(s[key] for s in results[(name, cond)])
 
-    base = configs[0][0]
+    bases = [next(n for n, where, *_ in configs if where == tree) for tree in trees]
     load = os.getloadavg()
     print(f"\nCPU, {os.cpu_count()} cores, load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: other work ran meanwhile)")
     print(f"embodied tiny step as `tgsformer run` times it (make_frame + process; {args.frames}-frame synthetic room, shipped model, first {args.warmup} frames left out);")
     print(f"p50 / p95 over frames, then the median over {args.rounds} interleaved rounds; ms. CPU = process CPU time per step (all threads).\n")
-    head = ["implementation", "threads", "quiet p50", "quiet p95", "quiet CPU p50", "busy p50", "busy p95", "busy / quiet", f"{base.split()[0]} / this, quiet", f"{base.split()[0]} / this, busy"]
+    head = ["implementation", "threads", "quiet p50", "quiet p95", "quiet CPU p50", "busy p50", "busy p95", "busy CPU p50", "busy / quiet"]
+    for b in args.baseline:
+        head += [f"this / {b}, quiet", f"this / {b}, busy", f"this / {b}, CPU quiet"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
-    bq, bb = med(base, "quiet", "step_ms_p50"), med(base, "busy", "step_ms_p50")
     for name, *_ in configs:
         q, b = med(name, "quiet", "step_ms_p50"), med(name, "busy", "step_ms_p50")
-        cells = [name, str(results[(name, "quiet")][0]["torch_threads"]), f"{q:.0f}", f"{med(name, 'quiet', 'step_ms_p95'):.0f}", f"{med(name, 'quiet', 'cpu_ms_p50'):.0f}", f"{b:.0f}", f"{med(name, 'busy', 'step_ms_p95'):.0f}", f"{b / q:.2f}x", f"{bq / q:.2f}x", f"{bb / b:.2f}x"]
+        cq, cb = med(name, "quiet", "cpu_ms_p50"), med(name, "busy", "cpu_ms_p50")
+        cells = [name, str(results[(name, "quiet")][0]["torch_threads"]), f"{q:.0f}", f"{med(name, 'quiet', 'step_ms_p95'):.0f}", f"{cq:.0f}", f"{b:.0f}", f"{med(name, 'busy', 'step_ms_p95'):.0f}", f"{cb:.0f}", f"{b / q:.2f}x"]
+        for base in bases:
+            cells += [f"{q / med(base, 'quiet', 'step_ms_p50'):.2f}x", f"{b / med(base, 'busy', 'step_ms_p50'):.2f}x", f"{cq / med(base, 'quiet', 'cpu_ms_p50'):.2f}x"]
         print("| " + " | ".join(cells) + " |")
     print("\nper round, step p50 ms (quiet / busy):")
     for name, *_ in configs:

@@ -288,6 +288,48 @@ def test_cca_modulation_switches():
     assert_close(ccas["v+a"](*args[:1], torch.zeros(0, E), args[2], torch.zeros(0), args[4], torch.zeros(0, 3)), ccas["v+a"].o.bias.expand(9, E))
 
 
+@pytest.mark.parametrize(("n_local", "n_hist"), [(30, 20), (1, 1), (0, 5), (7, 0), (12, None)])
+def test_dual_temporal_encoder_shared_encodings_equal_per_call_ones(n_local, n_hist):
+    """The DTE encodes each stream's camera-frame means and CCA position encoding once for both
+    directions; the reference is the two encoder calls computing them themselves (the a51de83 /
+    97b7449 code path). Forward: the same ops on the same inputs, so exactly equal (atol = rtol
+    = 0). Backward (stage 2 trains the DTE): the shared encodings sum the gradients of both uses
+    where the reference computes them separately, so equal up to float summation order."""
+    E = 16
+    torch.manual_seed(3)
+    dte = DualTemporalEncoder(E, TemporalConfig(mode="dual", n_heads=4), EncoderBlockConfig(n_learned_points=1, n_weight_groups=2), LifterConfig())
+    ctx = _ctx(E)
+    local = _random_gs(n_local, E, spread=0.3, seed=1)
+    hist = None if n_hist is None else _random_gs(n_hist, E, spread=0.3, seed=2)
+
+    def reference(local, hist):
+        enc = dte.encoder
+        c_l = dte.confidence(local)
+        if hist is None or len(hist) == 0:
+            return enc(local, local, c_l, c_l, ctx), None
+        c_h = dte.confidence(hist)
+        return enc(local, hist, c_l, c_h, ctx), enc(hist, local, c_h, c_l, ctx)
+
+    got, want = dte(local, hist, ctx), reference(local, hist)
+    for a, b in zip(got, want):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert_close(a.features, b.features, atol=0, rtol=0)
+            assert_close(a.means, b.means, atol=0, rtol=0)
+    loss = lambda out: sum(o.features.square().sum() + o.means.sum() for o in out if o is not None)  # noqa: E731
+    grads = []
+    for out_of in (lambda: dte(local, hist, ctx), lambda: reference(local, hist)):
+        dte.zero_grad()
+        out = out_of()
+        if not any(o is not None and len(o) for o in out):
+            return
+        loss(out).backward()
+        grads.append({n: p.grad.clone() for n, p in dte.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    for n in grads[0]:
+        assert_close(grads[0][n], grads[1][n], atol=1e-5, rtol=1e-5, msg=n)  # summation order of two gradient contributions only
+
+
 def test_dual_temporal_encoder_modes():
     torch.manual_seed(0)
     E = 16

@@ -100,9 +100,10 @@ class AnchorEncoder(nn.Module):
         super().__init__()
         self.mlp = nn.Sequential(nn.Linear(11 + N_OCCUPIED_CLASSES, embed_dim), nn.ReLU(inplace=True), nn.Linear(embed_dim, embed_dim), nn.LayerNorm(embed_dim))
 
-    def forward(self, gs: GaussianSet, ctx: CameraContext) -> Tensor:
+    def forward(self, gs: GaussianSet, ctx: CameraContext, means_cam: Tensor | None = None) -> Tensor:
+        """``means_cam``: ``[N, 3]`` ``ctx.to_cam(gs.means)`` when the caller has it."""
         x = torch.cat(
-            [ctx.to_cam(gs.means), gs.scales.log(), ctx.quat_to_cam(gs.rotations), gs.opacities[:, None], gs.sem_logits.softmax(-1)],
+            [ctx.to_cam(gs.means) if means_cam is None else means_cam, gs.scales.log(), ctx.quat_to_cam(gs.rotations), gs.opacities[:, None], gs.sem_logits.softmax(-1)],
             dim=-1,
         )
         return self.mlp(x)
@@ -319,14 +320,18 @@ class GaussianEncoderBlock(nn.Module):
         self.norm_ffn = nn.LayerNorm(embed_dim)
         self.refine = RefinementHead(embed_dim)
 
-    def forward(self, gs: GaussianSet, ctx: CameraContext) -> GaussianSet:
+    def forward(self, gs: GaussianSet, ctx: CameraContext, means_cam: Tensor | None = None) -> GaussianSet:
+        """``means_cam``: ``[N, 3]`` ``ctx.to_cam(gs.means)`` when the caller has it (computed
+        once per block either way: the anchor encoding and the sparse self-encoding share it)."""
         if gs.features is None:
             raise InputError("gs.features: expected [N, E] embeddings, got None")
         if len(gs) == 0:
             return gs
         f = gs.features
-        pos = self.anchor(gs, ctx)
-        f = self.norm_self(f + self.self_enc(f + pos, ctx.to_cam(gs.means)))
+        if means_cam is None:
+            means_cam = ctx.to_cam(gs.means)
+        pos = self.anchor(gs, ctx, means_cam)
+        f = self.norm_self(f + self.self_enc(f + pos, means_cam))
         if self.use_image:
             f = self.norm_deform(f + self.deform(f + pos, gs, ctx))
         f = self.norm_ffn(f + self.ffn(f))

@@ -60,7 +60,11 @@ class ConfidenceAwareCrossAttention(nn.Module):
         c_source: Tensor,  # [Ns] confidence of the source primitives in [0, 1]
         xyz_query: Tensor,  # [Nq, 3] means, current camera frame (metres)
         xyz_source: Tensor,  # [Ns, 3] means, current camera frame (metres)
+        pos_query: Tensor | None = None,  # [Nq, E] self.pos(xyz_query) when the caller has it
+        pos_source: Tensor | None = None,  # [Ns, E] self.pos(xyz_source) when the caller has it
     ) -> Tensor:  # [Nq, E]
+        """``pos_query`` / ``pos_source`` let the DTE encode each stream's means once for both
+        directions (the same op on the same input: the same result)."""
         Nq, E = query.shape
         Ns = source.shape[0]
         if source.shape[1:] != (E,) or c_query.shape != (Nq,) or c_source.shape != (Ns,):
@@ -70,8 +74,8 @@ class ConfidenceAwareCrossAttention(nn.Module):
         h, d = self.n_heads, E // self.n_heads
         if Ns == 0:  # nothing to attend to: the aggregated output is zero
             return self.o(query.new_zeros(Nq, E))
-        Q = self.q(query + self.pos(xyz_query))
-        K = self.k(source + self.pos(xyz_source))
+        Q = self.q(query + (self.pos(xyz_query) if pos_query is None else pos_query))
+        K = self.k(source + (self.pos(xyz_source) if pos_source is None else pos_source))
         V = self.v(source)
         if self.modulation == "q":
             Q = Q * c_query[:, None]
@@ -106,12 +110,25 @@ class TemporalEncoder(nn.Module):
         c_query: Tensor,  # [Nq]
         c_source: Tensor,  # [Ns]
         ctx: CameraContext,
+        encoded: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
     ) -> GaussianSet:
+        """``encoded``: ``(xyz_query, xyz_source, pos_query, pos_source)``, the camera-frame means
+        ``[N, 3]`` of both sets and their CCA position encodings ``[N, E]`` (:meth:`encode`), when
+        the caller computed them once for several calls; None computes them here."""
         if len(query) == 0:
             return query
+        if encoded is None:
+            xq, xs, pq, ps = ctx.to_cam(query.means), ctx.to_cam(source.means), None, None
+        else:
+            xq, xs, pq, ps = encoded
         f = query.features
-        f = self.norm(f + self.cca(f, source.features, c_query, c_source, ctx.to_cam(query.means), ctx.to_cam(source.means)))
-        return self.block(query.replace(features=f), ctx)
+        f = self.norm(f + self.cca(f, source.features, c_query, c_source, xq, xs, pq, ps))
+        return self.block(query.replace(features=f), ctx, means_cam=xq)
+
+    def encode(self, gs: GaussianSet, ctx: CameraContext) -> tuple[Tensor, Tensor]:
+        """``([N, 3] camera-frame means, [N, E] CCA position encoding)`` of ``gs``."""
+        xyz = ctx.to_cam(gs.means)
+        return xyz, self.cca.pos(xyz)
 
 
 class DualTemporalEncoder(nn.Module):
@@ -137,10 +154,13 @@ class DualTemporalEncoder(nn.Module):
             unchanged in ``mode='single'``.
         """
         c_l = self.confidence(local)
+        # each stream's camera-frame means and position encoding, once for both directions
+        xl, pl = self.encoder.encode(local, ctx)
         if history is None or len(history) == 0:
-            return self.encoder(local, local, c_l, c_l, ctx), None
+            return self.encoder(local, local, c_l, c_l, ctx, (xl, xl, pl, pl)), None
         c_h = self.confidence(history)
-        local_out = self.encoder(local, history, c_l, c_h, ctx)
+        xh, ph = self.encoder.encode(history, ctx)
+        local_out = self.encoder(local, history, c_l, c_h, ctx, (xl, xh, pl, ph))
         if self.cfg.mode == "single":
             return local_out, history
-        return local_out, self.encoder(history, local, c_h, c_l, ctx)
+        return local_out, self.encoder(history, local, c_h, c_l, ctx, (xh, xl, ph, pl))
