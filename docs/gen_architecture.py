@@ -77,14 +77,14 @@ def draw(path: Path = OUT) -> Path:
     # inputs
     ins = [
         box(ax, 0.1, 5.55, 1.45, 0.45, "image / compressed", IO, 7.5),
-        box(ax, 0.1, 5.0, 1.45, 0.45, "depth (registered)", IO, 7.5),
+        box(ax, 0.1, 5.0, 1.45, 0.45, "depth + depth info", IO, 7.5),
         box(ax, 0.1, 4.45, 1.45, 0.45, "camera_info", IO, 7.5),
         box(ax, 0.1, 3.9, 1.45, 0.45, "pose topic or /tf", IO, 7.5),
     ]
     ax.text(0.82, 6.15, "inputs", ha="center", fontsize=8.5, weight="bold")
 
     cb = box(ax, 2.0, 4.7, 1.9, 1.2, "subscription callbacks\ncheap checks, decode,\nsizes, encodings\n(drops counted)", ROS, 7.5)
-    fs = box(ax, 4.3, 4.7, 1.9, 1.2, "FrameSync\nstamp pairing, pose\ninterpolation, queue,\nnewest / all policy", ROS, 7.5)
+    fs = box(ax, 4.3, 4.7, 1.9, 1.2, "FrameSync\nstamp pairing, pose\ninterpolation, depth\nregistration, queue", ROS, 7.5)
     wk = box(ax, 6.6, 4.7, 1.9, 1.2, "worker thread\npose gate, depth check,\nMappingPipeline.process", ROS, 7.5)
     mp = box(ax, 8.9, 4.7, 2.1, 1.2, "map publisher thread\nsnapshot under the lock,\nre-splat dirty blocks,\nprojected 2D map", ROS, 7.5)
     for b in ins:
@@ -120,7 +120,7 @@ def draw(path: Path = OUT) -> Path:
     outs = [
         "~/occupancy (local box)",
         "~/map, ~/map_updates",
-        "~/map_markers",
+        "~/map_markers, ~/objects",
         "~/projected_map (Nav2)",
         "/diagnostics, Rerun",
     ]
