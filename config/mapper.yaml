@@ -107,9 +107,11 @@ mapper:
     # a map voxel takes part in an object only when its class probability is at least this  (range [0, 1])
     objects_min_voxel_confidence: 0.3
     # an object is reported when it has at least this many 0.08 m voxels  (range [1, 10000000])
-    objects_min_voxels: 10
+    objects_min_voxels: 60
     # an object is reported when the mean class probability of its voxels is at least this (its score)  (range [0, 1])
     objects_min_mean_confidence: 0.4
+    # a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)  (range [1, 10000000])
+    objects_min_part_voxels: 400
     # where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)  (read-only: restart to change)
     pose_source: topic
     # the camera's optical frame for TF lookups; empty = the image's header.frame_id  (read-only: restart to change)
@@ -118,7 +120,9 @@ mapper:
     camera_extrinsic: ''
     # history kept per dynamic TF link  (range [0.1, 3600]; read-only: restart to change)
     tf_cache_s: 10.0
-    # drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)
+    # auto: depth whose depth/camera_info or frame differs from the colour image's is registered to it (reprojected with TF between the two optical frames, nearest surface per pixel; a missing transform is dropped_depth_no_transform); off: depth is taken as registered (same aspect required, the behaviour before registration); require_aligned: such depth is dropped (dropped_depth_unregistered)
+    depth_registration: auto
+    # depth without its own depth/camera_info (nothing to register it with) whose frame_id differs from the colour image's is dropped unless TF shows the frames coincide (dropped_depth_unregistered)
     require_registered_depth: true
     # camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K
     intrinsics_source: P

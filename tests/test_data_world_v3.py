@@ -1,7 +1,7 @@
 """World v3 and the ``unseen_appearance`` split (issue 24): class cannot be read from colour, shapes
 vary within a class, windows are thick, cameras and rooms span wider ranges; v2 is unchanged.
 
-Every test draws rooms with fixed seeds through :func:`synthetic.draw_scene` (no rendering except
+Every test draws rooms with fixed seeds through :func:`synthetic.scene_room_and_poses` (no rendering except
 the one frame of the render test), so they are fast CPU tests."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from tgsformer_core.data._appearance import SWAPPED_PALETTE, style_groups
 from tgsformer_core.data._formats import VOXEL_SIZE_M
 from tgsformer_core.data._scene import BED, CHAIR, FURNITURE, OBJECTS, SOFA, TABLE, TVS, WINDOW
 from tgsformer_core.data._voxelize import voxelize_room
-from tgsformer_core.data.synthetic import draw_scene, generate_dataset, world_config
+from tgsformer_core.data.synthetic import generate_dataset, scene_room_and_poses, world_config
 from tgsformer_core.errors import InputError
 
 OBJECT_CLASSES = (BED, SOFA, TABLE, CHAIR, TVS, FURNITURE, OBJECTS)
@@ -21,8 +21,13 @@ CHANCE = 1.0 / len(OBJECT_CLASSES)
 
 
 def _rooms(world: str, split: str, n: int, seed: int = 0, frames: int = 2):
+    """``n`` scenes as ``(room, poses, shape, rng)``."""
     cfg = world_config(world, frames_per_scene=frames)
-    return [draw_scene(split, i, seed, cfg) for i in range(n)]
+    out = []
+    for i in range(n):
+        rng, room, poses, shape = scene_room_and_poses(split, i, seed, cfg)
+        out.append((room, poses, shape, rng))
+    return out
 
 
 def _instance_colours(rooms) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from tgsformer_core.runtime.frame_sync import POLICIES, FrameSyncConfig
+from tgsformer_core.runtime.frame_sync import DEPTH_REGISTRATION_MODES, POLICIES, FrameSyncConfig
 
 POSE_TYPES = ("PoseStamped", "PoseWithCovarianceStamped", "Odometry", "TransformStamped")
 POSE_SOURCES = ("topic", "tf")
@@ -133,14 +133,16 @@ class MapperConfig:
     # ---- the object layer (tgsformer_core.mapping.objects): ~/objects, ~/object_markers, ~/find_objects
     publish_objects: bool = _p(True, "keep the object layer (connected components of the object classes in the global map) and publish ~/objects (vision_msgs/Detection3DArray, latched) and ~/object_markers on change; ~/find_objects answers from it")
     objects_min_voxel_confidence: float = _p(0.3, "a map voxel takes part in an object only when its class probability is at least this", None, False, (0.0, 1.0))
-    objects_min_voxels: int = _p(10, "an object is reported when it has at least this many 0.08 m voxels", None, False, (1, 10_000_000))
+    objects_min_voxels: int = _p(60, "an object is reported when it has at least this many 0.08 m voxels", None, False, (1, 10_000_000))
     objects_min_mean_confidence: float = _p(0.4, "an object is reported when the mean class probability of its voxels is at least this (its score)", None, False, (0.0, 1.0))
+    objects_min_part_voxels: int = _p(400, "a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)", None, False, (1, 10_000_000))
     # ---- robot integration: TF, sensors, the 2D map for Nav2
     pose_source: str = _p("topic", "where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)", _choice(POSE_SOURCES), True)
     camera_frame: str = _p("", "the camera's optical frame for TF lookups; empty = the image's header.frame_id", None, True)
     camera_extrinsic: str = _p("", "'x y z qx qy qz qw': the camera optical frame in the pose topic's child frame (e.g. base_link), used when TF does not have that link; empty = TF only", _extrinsic_check, True)
     tf_cache_s: float = _p(10.0, "history kept per dynamic TF link", None, True, (0.1, 3_600.0))
-    require_registered_depth: bool = _p(True, "drop depth whose frame_id differs from the colour image's unless TF shows the frames coincide (dropped_depth_unregistered)")
+    depth_registration: str = _p("auto", "auto: depth whose depth/camera_info or frame differs from the colour image's is registered to it (reprojected with TF between the two optical frames, nearest surface per pixel; a missing transform is dropped_depth_no_transform); off: depth is taken as registered (same aspect required, the behaviour before registration); require_aligned: such depth is dropped (dropped_depth_unregistered)", _choice(DEPTH_REGISTRATION_MODES))
+    require_registered_depth: bool = _p(True, "depth without its own depth/camera_info (nothing to register it with) whose frame_id differs from the colour image's is dropped unless TF shows the frames coincide (dropped_depth_unregistered)")
     intrinsics_source: str = _p("P", "camera matrix from camera_info: P (of the rectified image; K when P is all zeros) or K", _choice(INTRINSICS_SOURCES))
     publish_projected_map: bool = _p(True, "publish ~/projected_map (nav_msgs/OccupancyGrid, latched) and ~/projected_map_updates every map_publish_period_s")
     projection_min_z_m: float = _p(0.1, "lowest voxel centre (map frame z) that makes a ~/projected_map cell occupied; also the bottom of the band where depth rays mark cells free", None, False, (-100.0, 100.0))
@@ -169,7 +171,8 @@ class MapperConfig:
         from tgsformer_core.mapping.objects import ObjectConfig
 
         return ObjectConfig(
-            min_voxel_confidence=self.objects_min_voxel_confidence, min_voxels=self.objects_min_voxels, min_mean_confidence=self.objects_min_mean_confidence
+            min_voxel_confidence=self.objects_min_voxel_confidence, min_voxels=self.objects_min_voxels, min_mean_confidence=self.objects_min_mean_confidence,
+            min_part_voxels=self.objects_min_part_voxels,
         )
 
     def sync_config(self, needs_depth: bool) -> FrameSyncConfig:
@@ -179,7 +182,7 @@ class MapperConfig:
             max_future_s=self.max_future_s, pose_tolerance_s=self.pose_tolerance_s, pose_wait_s=self.pose_wait_s,
             pose_buffer_s=self.pose_buffer_s, sync_slop_s=self.sync_slop_s, time_jump_back_s=self.time_jump_back_s,
             keyframe_min_translation_m=self.keyframe_min_translation_m, keyframe_min_rotation_deg=self.keyframe_min_rotation_deg,
-            needs_depth=needs_depth, max_buffer_bytes=self.max_buffer_bytes,
+            needs_depth=needs_depth, max_buffer_bytes=self.max_buffer_bytes, depth_registration=self.depth_registration,
         )  # fmt: skip
 
 

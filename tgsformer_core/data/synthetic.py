@@ -266,14 +266,14 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
     return room, rng
 
 
-def draw_scene(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[Room, list[np.ndarray], str, np.random.Generator]:
-    """The room, its ``frames_per_scene`` ``T_world_cam`` poses and floor plan of one scene, and the
-    scene's generator positioned after them (rendering draws on from it). No files written."""
+def scene_room_and_poses(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple[np.random.Generator, Room, list[np.ndarray], str]:
+    """``(rng, room, poses, shape)`` of one scene as :func:`generate_scene` draws them (the rng
+    left where rendering continues): render the same room from other cameras (tests do)."""
     room, rng = scene_room(split, index, seed, cfg)
     poses = camera_trajectory(
         room, cfg.frames_per_scene, rng, cfg.camera_height_m, tuple(cfg.pitch_modes), cfg.pitch_mode_weights, roll_rad=cfg.camera_roll_rad
     )
-    return room, poses, room.shape, rng
+    return rng, room, poses, room.shape
 
 
 def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: SyntheticConfig) -> dict:
@@ -284,7 +284,7 @@ def generate_scene(out_dir: Path, split: str, index: int, seed: int, cfg: Synthe
     emb_root = out_dir / "scene_occ"
     name = scene_name(split, index)
     phase = embodied_phase(split)
-    room, poses, shape, rng = draw_scene(split, index, seed, cfg)
+    rng, room, poses, shape = scene_room_and_poses(split, index, seed, cfg)
     hw = tuple(int(v) for v in cfg.image_hw)
     K = default_intrinsics(hw, cfg.fx_640)
     K[0, 0] *= 1 + rng.uniform(-cfg.focal_jitter, cfg.focal_jitter)
