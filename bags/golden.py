@@ -154,10 +154,9 @@ def voxel_set(cloud: dict[str, np.ndarray], voxel_m: float = 0.08) -> set[tuple[
     """``{(kx, ky, kz, label)}`` of an occupancy cloud. Voxel centres lie half a voxel from the
     faces of the 0.08 m grid, so ``floor(xyz / voxel_m)`` is half a voxel from rounding either way
     (``floor(xyz / voxel_m + 0.5)`` in float32, the old key, sat within 5e-6 of an integer)."""
-    from bags.golden_numerics import voxel_key
+    from bags.golden_numerics import voxel_set_of
 
-    keys = voxel_key(cloud["xyz"], voxel_m)
-    return {(int(a), int(b), int(c), int(lab)) for (a, b, c), lab in zip(keys.tolist(), cloud["label"].tolist(), strict=True)}
+    return voxel_set_of(cloud["xyz"], cloud["label"], voxel_m)
 
 
 def compare(recorded: dict[int, dict], replayed: dict[int, dict]) -> list[str]:
@@ -241,7 +240,7 @@ def check_golden_detailed(bag: Path = GOLDEN_DIR, checkpoint: str | None = None)
     if mine.voxels != node_sets:
         return GoldenResult(False, [*diffs, "the offline replay differs from the node's on this machine: not a float-rounding question"])
     expl = gn.explain(recorded, frames, pipeline, gn.recorded_margins_from(gn.read_sidecar(bag)))
-    return GoldenResult(False, [] if expl.explained else diffs[:0] + expl.problems, expl)
+    return GoldenResult(False, [] if expl.explained else expl.problems, expl)
 
 
 def check_golden(bag: Path = GOLDEN_DIR) -> list[str]:

@@ -59,12 +59,50 @@ VOXEL_M = 0.08
 
 
 @dataclass
+class MarginGrid:
+    """Top-2 class probability margin of every voxel of one frame's local grid, by voxel key.
+
+    The grid's voxel ``(i, j, k)`` has key ``first_key + (i, j, k)`` (checked when built), so a
+    lookup is index arithmetic, not a table of every voxel."""
+
+    first_key: np.ndarray  # [3] int64 key of voxel (0, 0, 0)
+    margin: np.ndarray  # [X, Y, Z] float32
+
+    @classmethod
+    def from_probs(cls, probs: torch.Tensor, grid) -> MarginGrid:  # probs: [X, Y, Z, C]
+        top2 = torch.topk(probs, 2, dim=-1).values
+        margin = (top2[..., 0] - top2[..., 1]).numpy()
+        keys = voxel_key(grid.centers().reshape(-1, 3).numpy()).reshape(*margin.shape, 3)
+        first = keys[0, 0, 0]
+        idx = np.stack(np.meshgrid(*[np.arange(n) for n in margin.shape], indexing="ij"), axis=-1)
+        if not np.array_equal(keys, first + idx):
+            raise ValueError("local grid: voxel keys are not first_key + index")
+        return cls(first, margin)
+
+    def get(self, key: tuple[int, int, int], default: float = np.inf) -> float:
+        i = np.asarray(key, dtype=np.int64) - self.first_key
+        if (i < 0).any() or (i >= self.margin.shape).any():
+            return default
+        return float(self.margin[tuple(i)])
+
+    def below(self, threshold: float) -> dict[tuple[int, int, int], float]:
+        """``{key: margin}`` of the voxels whose margin is below ``threshold``."""
+        idx = np.argwhere(self.margin < threshold)
+        return {tuple(int(v) for v in self.first_key + i): float(self.margin[tuple(i)]) for i in idx}
+
+
+def voxel_set_of(xyz: np.ndarray, labels: np.ndarray, voxel_m: float = VOXEL_M) -> set[tuple[int, int, int, int]]:
+    """``{(kx, ky, kz, label)}`` of voxel centres ``xyz: [N, 3]`` (metres) with ``labels: [N]``."""
+    return {(a, b, c, int(lab)) for (a, b, c), lab in zip(voxel_key(xyz, voxel_m).tolist(), np.asarray(labels).tolist(), strict=True)}
+
+
+@dataclass
 class Replay:
     """One offline replay: per stamp the occupied voxel set and the local probabilities."""
 
     voxels: dict[int, set[tuple[int, int, int, int]]]
-    margins: dict[int, dict[tuple[int, int, int], float]]
-    """Per stamp: top-2 probability margin of every local-grid voxel, by voxel key."""
+    margins: dict[int, MarginGrid]
+    """Per stamp: top-2 probability margin of every local-grid voxel."""
     near: list[Any]
     """Near-face internal decisions seen (``NearFaceDecision``)."""
     frame_of_call: list[int]
@@ -136,7 +174,7 @@ def replay_offline(pipeline, frames: list, flips=frozenset(), tol_ulps: float = 
     torch.set_num_threads(1)
     model.step = step
     voxels: dict[int, set] = {}
-    margins: dict[int, dict] = {}
+    margins: dict[int, MarginGrid] = {}
     frame_of_call: list[int] = []
     try:
         pipeline.reset()
@@ -146,13 +184,8 @@ def replay_offline(pipeline, frames: list, flips=frozenset(), tol_ulps: float = 
                     break
                 res = pipeline.process(pipeline.make_frame(fr.rgb, fr.K, fr.T_world_cam, fr.depth_m, fr.stamp_ns))
                 frame_of_call.extend([i] * (probe.calls - len(frame_of_call)))
-                keys = voxel_key(res.centers)
-                voxels[fr.stamp_ns] = {(int(a), int(b), int(c), int(lab)) for (a, b, c), lab in zip(keys.tolist(), res.labels.tolist(), strict=True)}
-                p = captured["probs"].reshape(-1, captured["probs"].shape[-1])
-                top2 = torch.topk(p, 2, dim=-1).values
-                m = (top2[:, 0] - top2[:, 1]).numpy()
-                gk = voxel_key(captured["grid"].centers().reshape(-1, 3).numpy())
-                margins[fr.stamp_ns] = dict(zip(map(tuple, gk.tolist()), m.tolist(), strict=True))
+                voxels[fr.stamp_ns] = voxel_set_of(res.centers, res.labels)
+                margins[fr.stamp_ns] = MarginGrid.from_probs(captured["probs"], captured["grid"])
     finally:
         model.step = orig_step
         torch.set_num_threads(threads)
@@ -160,11 +193,7 @@ def replay_offline(pipeline, frames: list, flips=frozenset(), tol_ulps: float = 
 
 
 def _recorded_sets(recorded: dict[int, dict[str, np.ndarray]]) -> dict[int, set]:
-    out = {}
-    for s, cloud in recorded.items():
-        keys = voxel_key(cloud["xyz"])
-        out[s] = {(int(a), int(b), int(c), int(lab)) for (a, b, c), lab in zip(keys.tolist(), cloud["label"].tolist(), strict=True)}
-    return out
+    return {s: voxel_set_of(cloud["xyz"], cloud["label"]) for s, cloud in recorded.items()}
 
 
 def residual(
@@ -267,7 +296,7 @@ def write_sidecar(bag: Path, pipeline, frames: list, checkpoint_sha256: str | No
     frames_out = {}
     for i, fr in enumerate(frames):
         near = [d for d in replay.near if replay.frame_of_call[d.call] == i]
-        close = {k: m for k, m in replay.margins[fr.stamp_ns].items() if m < 1e-3}
+        close = replay.margins[fr.stamp_ns].below(1e-3)
         frames_out[str(fr.stamp_ns)] = {
             "near_face_decisions": [
                 {"site": d.site, "call": d.call, "row": d.row, "axis": d.axis, "coord_m": d.coord_m, "margin_m": d.margin_m, "key": d.key} for d in near

@@ -149,7 +149,7 @@ def test_argmax_flips_within_rounding_are_tolerated_and_bounded(pipeline, frames
     margins = base.margins[s]
     occupied = {v[:3]: v for v in base.voxels[s]}
     # pretend the closest calls at the argmax went the other way on the recording machine
-    close = sorted((m, k) for k, m in margins.items() if k in occupied)[:2]
+    close = sorted((margins.get(k), k) for k in occupied)[:2]
     recorded = {k: set(v) for k, v in base.voxels.items()}
     for _, k in close:
         recorded[s].discard(occupied[k])
@@ -175,7 +175,7 @@ def test_sidecar_round_trip(tmp_path, pipeline, frames, base):
     assert sum(len(f["near_face_decisions"]) for f in doc["frames"].values()) == len(base.near)
     margins = gn.recorded_margins_from(doc)
     for s, m in margins.items():
-        assert all(base.margins[s][k] == pytest.approx(v) and v < 1e-3 for k, v in m.items())
+        assert all(base.margins[s].get(k) == pytest.approx(v) and v < 1e-3 for k, v in m.items())
 
 
 def test_recorded_golden_bag_is_explained_here(pipeline, frames):
@@ -193,3 +193,21 @@ def test_voxel_set_keys_are_half_a_voxel_from_rounding():
         f = cloud["xyz"].astype(np.float64) / gn.VOXEL_M
         assert np.abs(f - np.floor(f) - 0.5).max() < 1e-3  # centres: half-integers of the grid
         assert len(voxel_set(cloud)) == len(cloud["label"])  # one key per published voxel
+
+
+def test_margin_grid_lookup_matches_a_table_of_every_voxel(pipeline, frames):
+    """MarginGrid's index arithmetic against the brute-force table (key of every centre -> margin)."""
+    from tgsformer_core.runtime.pipeline import local_grid_for_pose
+
+    grid = local_grid_for_pose(frames[1].T_world_cam)
+    g = torch.Generator().manual_seed(5)
+    probs = torch.rand(*grid.dims, 12, generator=g).softmax(-1)
+    mg = gn.MarginGrid.from_probs(probs, grid)
+    top2 = torch.topk(probs.reshape(-1, 12), 2, dim=-1).values
+    table = dict(zip(map(tuple, gn.voxel_key(grid.centers().reshape(-1, 3).numpy()).tolist()), (top2[:, 0] - top2[:, 1]).tolist(), strict=True))
+    keys = list(table)
+    for i in torch.randint(len(keys), (500,), generator=g).tolist():
+        assert mg.get(keys[i]) == pytest.approx(table[keys[i]], abs=0)
+    lo = tuple(int(v) - 1 for v in mg.first_key)
+    assert mg.get(lo) == np.inf and mg.get(tuple(int(v) + n for v, n in zip(mg.first_key, grid.dims, strict=True))) == np.inf
+    assert mg.below(0.05) == {k: m for k, m in table.items() if m < 0.05}
