@@ -239,7 +239,7 @@ def check_golden_detailed(bag: Path = GOLDEN_DIR, checkpoint: str | None = None)
     node_sets = {s: voxel_set(c) for s, c in replayed.items()}
     if mine.voxels != node_sets:
         return GoldenResult(False, [*diffs, "the offline replay differs from the node's on this machine: not a float-rounding question"])
-    expl = gn.explain(recorded, frames, pipeline, gn.recorded_margins_from(gn.read_sidecar(bag)))
+    expl = gn.explain(recorded, frames, pipeline, gn.recorded_margins_from(gn.read_sidecar(bag)), unflipped=mine)
     return GoldenResult(False, [] if expl.explained else expl.problems, expl)
 
 

@@ -236,18 +236,20 @@ def explain(
     max_runs: int = 80,
     tol_ulps: float = TOL_ULPS,
     prob_tol: float = PROB_TOL,
+    unflipped: Replay | None = None,
 ) -> Explanation:
     """Is ``recorded`` (occupancy clouds by stamp) what ``pipeline`` gives for ``frames`` up to
     float rounding at the thresholds? Greedy, frame by frame: at the first frame that still
-    differs, try each near-face internal decision up to that frame (smallest margin first) and
-    keep the flip that leaves no unexplained voxel up to that frame, fewest differences after."""
+    differs, try each near-face internal decision up to that frame (that frame's first, then earlier ones; smallest margin first) and
+    keep the first flip (in that order) that leaves no unexplained voxel up to that frame.
+    ``unflipped``: this machine's replay without flips, when the caller already has it."""
     rec = _recorded_sets(recorded)
     stamps = [fr.stamp_ns for fr in frames]
     if set(rec) != set(stamps):  # a frame more or less is never a rounding question
         return Explanation(False, problems=[f"stamps differ: recorded {sorted(rec)} vs the inputs' {sorted(stamps)}"])
     flips: frozenset = frozenset()
     runs = 1
-    replay = replay_offline(pipeline, frames, flips, tol_ulps)
+    replay = unflipped if unflipped is not None else replay_offline(pipeline, frames, flips, tol_ulps)
     while True:
         bad, tolerated, problems = residual(rec, replay, recorded_margins, prob_tol)
         k = _first_bad_frame(stamps, bad, problems)
