@@ -12,6 +12,11 @@
 #       MODE=gpu benchmarks/train_v3_stage1.sh
 #     back here: stop the CPU run, then `tar -xf <files_at>/v3_s1.tar -C runs/` (replaces runs/v3_s1)
 #     and rerun the CPU command: it resumes at the GPU slice's last step.
+#   Issue 24's second session: the same fine-tune on v3 + v2 training scenes (ALSO: more roots,
+#   generated when missing as v2 seed 0), a lower peak lr, and with or without the lifter's
+#   geometric input (SET: model overrides). The A / B pair it ran, one thread each, side by side:
+#       RUN=runs/mix_s1 ALSO=data/synth2_train80 LR=4e-4 STEPS=3000 benchmarks/train_v3_stage1.sh
+#       RUN=runs/mixgeo_s1 ALSO=data/synth2_train80 LR=4e-4 STEPS=3000 SET=lifter.geometric_input=true benchmarks/train_v3_stage1.sh
 #   Dry run of the GPU slice on the CPU (a few steps on a tiny data set):
 #       MODE=gpu DEVICE=cpu PY=.venv/bin/python OUT=/tmp/gpu_dry DATA=/tmp/v3_tiny N_TRAIN=2 RESUME_FROM= STOP_AFTER=3 \
 #           benchmarks/train_v3_stage1.sh
@@ -43,6 +48,15 @@ if [ ! -f "$DATA/synthetic_config.json" ]; then
     "${NICE[@]}" "$PY" -m tgsformer_core.data.synthetic --out "$DATA" --train "$N_TRAIN" --val 0 --world v3 --seed 0 --workers "$WORKERS" --no-progress
 fi
 extra=()
+for root in ${ALSO:-}; do
+    if [ ! -f "$root/synthetic_config.json" ]; then
+        "${NICE[@]}" "$PY" -m tgsformer_core.data.synthetic --out "$root" --train "$N_TRAIN" --val 0 --world v2 --seed 0 --workers "$WORKERS" --no-progress
+    fi
+    extra+=(--also-data "$root")
+done
+for kv in ${SET:-}; do
+    extra+=(--set "$kv")
+done
 if [ "$MODE" = gpu ]; then
     RESUME_FROM=${RESUME_FROM-runs/v3_s1}
     mkdir -p "$RUN"
@@ -55,7 +69,7 @@ if [ -n "${STOP_AFTER:-}" ]; then
     extra+=(--stop-after "$STOP_AFTER")
 fi
 "${NICE[@]}" "$PY" -m tgsformer_core.training.train --data "$DATA" --out "$RUN" --stage 1 --init tgsformer_core/checkpoints/tiny \
-    --steps "$STEPS" --batch-size 2 --backbone-lr-mult 1.0 --warmup 100 --class-weights inverse_log --checkpoint-every "${CKPT_EVERY:-100}" \
+    --steps "$STEPS" --lr "${LR:-8e-4}" --batch-size 2 --backbone-lr-mult 1.0 --warmup 100 --class-weights inverse_log --checkpoint-every "${CKPT_EVERY:-100}" \
     --appearance-augment --threads "$THREADS" --device "$DEVICE" --no-progress "${extra[@]}"
 if [ "$MODE" = gpu ]; then
     # the device tool returns at most 8 files: the whole run as one tar, plus its log and summary to read

@@ -118,12 +118,15 @@ def shipped_checkpoint(preset: str = "tiny") -> Path:
 
 def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.device | str):
     """A model built from ``cfg`` carrying ``model``'s weights. A variant without some module
-    (TGSFormer-C has no DTE) drops those weights; any other mismatch is an error."""
+    (TGSFormer-C has no DTE) drops those weights; a config that adds the lifter's zero-initialised
+    geometric branch (``lifter.geometric_input``) keeps its fresh weights; any other mismatch is
+    an error."""
     from tgsformer_core.models.tgsformer import TGSFormer
 
     new = TGSFormer(cfg).to(device)
     missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
     bad = [k for k in unexpected if not k.startswith("dte.")]
+    missing = [k for k in missing if not k.startswith("lifter.geometric.")]
     if missing or bad:
         raise InputError(f"variant config does not fit the checkpoint: missing {missing[:5]}, unexpected {bad[:5]}")
     return new.eval()

@@ -160,9 +160,17 @@ class LifterConfig:
     """Initial opacity logit (0 -> 0.5)."""
     init_sem_std: float = 0.0
     """Std of the random initial semantic logits (0: zeros, a uniform class distribution)."""
+    geometric_input: bool = False
+    """Issue 24, not in the paper: add gravity-aligned geometry of each lifted pixel to its
+    initial embedding (:mod:`~tgsformer_core.models.geometric_input`: height above the floor,
+    height below the camera, the world surface normal from the depth map), so semantics can be
+    read from shape and not only from colour. It assumes the world frame's z axis points up and
+    z = 0 is the floor (ScanNet, Occ-ScanNet and our generator). Off in every shipped preset; a
+    checkpoint without it gains a zero-initialised branch (outputs unchanged until trained)."""
 
     def __post_init__(self) -> None:
         o = "LifterConfig"
+        self.geometric_input = bool(self.geometric_input)
         self.grid_hw = _int_tuple(o, "grid_hw", self.grid_hw, 2)
         for n in ("min_depth_m", "max_depth_m", "scale_min_m", "scale_max_m"):
             _positive(o, n, getattr(self, n))

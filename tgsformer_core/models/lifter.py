@@ -30,6 +30,7 @@ from tgsformer_core.classes import N_OCCUPIED_CLASSES
 from tgsformer_core.errors import InputError
 from tgsformer_core.geometry.gaussians import GaussianSet, rotmat_to_quat
 from tgsformer_core.models.config import LifterConfig
+from tgsformer_core.models.geometric_input import GeometricInput, geometric_features
 
 
 def valid_depth_pixels(depth_m: Tensor, min_depth_m: float, max_depth_m: float) -> Tensor:
@@ -93,6 +94,7 @@ class GaussianLifter(nn.Module):
         self.cfg = cfg
         self.proj = nn.Linear(fd_channels, embed_dim)
         self.norm = nn.LayerNorm(embed_dim)
+        self.geometric = GeometricInput(embed_dim) if cfg.geometric_input else None
 
     def forward(
         self,
@@ -111,7 +113,11 @@ class GaussianLifter(nn.Module):
         means = backproject(uv, depth, K.to(depth.dtype), T_world_cam.to(depth.dtype))  # [B, P, 3]
         grid = torch.stack([(uv[..., 0] + 0.5) / W * 2 - 1, (uv[..., 1] + 0.5) / H * 2 - 1], -1)  # [B, P, 2]
         fd = F.grid_sample(F_d, grid[:, None].to(F_d.dtype), mode="bilinear", align_corners=False)  # [B, D, 1, P]
-        emb = self.norm(self.proj(fd[:, :, 0].transpose(1, 2)))  # [B, P, E]
+        x = self.proj(fd[:, :, 0].transpose(1, 2))  # [B, P, E]
+        if self.geometric is not None:
+            geo = geometric_features(depth_m, uv, depth, K, T_world_cam, c.min_depth_m, c.max_depth_m)
+            x = x + self.geometric(geo.to(x.dtype))
+        emb = self.norm(x)
         q_cam = rotmat_to_quat(T_world_cam[:, :3, :3].to(depth.dtype))  # [B, 4]
         smin, smax = c.scale_min_m, c.scale_max_m
         scale = smin + (smax - smin) * torch.sigmoid(torch.tensor(c.init_scale_logit, dtype=depth.dtype))

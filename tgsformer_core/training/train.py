@@ -39,7 +39,7 @@ import math
 import random
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,6 +67,11 @@ class TrainConfig:
 
     data_root: str = "data/synthetic"
     """Occ-ScanNet-format dataset root (real Occ-ScanNet, -mini, or our synthetic benchmark)."""
+    extra_data_roots: tuple[str, ...] = ()
+    """Stage 1: further Occ-ScanNet-format roots whose training frames join ``data_root``'s (e.g.
+    two synthetic worlds, whose generators name their scenes alike: each root reads its own
+    files, so equal scene names do not collide). Class weights count the frames of every root.
+    Stage 2 refuses them (its scene memory is keyed by scene name)."""
     out_dir: str = "runs/tiny_stage1"
     """Where checkpoints, configs, the loss CSV and plot go."""
     stage: int = 1
@@ -316,9 +321,28 @@ def scene_stream(dataset, frame_counts: list[int], seed: int, info: DistInfo, po
         epoch, s_pos = epoch + 1, 0
 
 
-def class_voxel_counts(data_root: str | Path, split: str = "train") -> list[int]:
+def training_roots(cfg: TrainConfig) -> list[str]:
+    """``data_root`` then ``extra_data_roots`` (stage 1 trains on the frames of all of them)."""
+    return [cfg.data_root, *cfg.extra_data_roots]
+
+
+def stage1_dataset(roots: Sequence[str], image_hw: tuple[int, int]):
+    """The training frames of every root in ``roots``, one index space (root after root)."""
+    from torch.utils.data import ConcatDataset
+
+    from tgsformer_core.data.occscannet import OccScanNetDataset
+
+    parts = [OccScanNetDataset(r, split="train", image_hw=tuple(image_hw)) for r in roots]
+    return parts[0] if len(parts) == 1 else ConcatDataset(parts)
+
+
+def class_voxel_counts(data_root: str | Path | Sequence[str | Path], split: str = "train") -> list[int]:
     """Voxels per class (0 empty .. 11) over the ``target_1_4`` of every frame of ``split``
-    (ignored 255 voxels excluded), as the prior art counts them for its class weights."""
+    (ignored 255 voxels excluded), as the prior art counts them for its class weights.
+    ``data_root`` may be a list of roots: their counts are summed."""
+    if not isinstance(data_root, (str, Path)):
+        per_root = [class_voxel_counts(r, split) for r in data_root]
+        return [sum(col) for col in zip(*per_root)]
     import numpy as np
 
     from tgsformer_core.classes import IGNORE_INDEX, N_CLASSES
@@ -343,7 +367,7 @@ def class_weights_from_counts(counts: list[int]) -> tuple[float, ...]:
     return inverse_log_frequency_weights([max(2, int(c)) for c in counts])
 
 
-def resolve_class_weights(spec: str, data_root: str) -> tuple[float, ...] | None:
+def resolve_class_weights(spec: str, data_root: str | Sequence[str]) -> tuple[float, ...] | None:
     """The focal class weights of ``TrainConfig.class_weights`` (see there)."""
     from tgsformer_core.classes import N_CLASSES
 
@@ -465,7 +489,6 @@ def run_length(cfg: TrainConfig, n_items: int, info: DistInfo) -> int:
 
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) one stage. Returns a summary (final losses, seconds, paths)."""
-    from tgsformer_core.data.occscannet import OccScanNetDataset
     from tgsformer_core.models.checkpoint import save_checkpoint
 
     if cfg.stage not in (1, 2):
@@ -478,7 +501,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     device = info.device
     out = Path(cfg.out_dir)
     random.seed(cfg.seed)
-    cw = resolve_class_weights(cfg.class_weights, cfg.data_root)
+    if cfg.extra_data_roots and cfg.stage != 1:
+        raise InputError(f"extra_data_roots: only stage 1 trains on several roots (stage 2 keys its scene memory by scene name), got stage {cfg.stage}")
+    cw = resolve_class_weights(cfg.class_weights, training_roots(cfg))
     if cw is not None:
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_weights=cw))
         if info.is_main:
@@ -500,7 +525,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         # every process steps the same number of frames per epoch (DDP): the smallest share
         n_items = epoch_frames(frame_counts, 0, cfg.seed, info) * info.world_size
     else:
-        dataset = OccScanNetDataset(cfg.data_root, split="train", image_hw=tuple(mcfg.image_hw))
+        dataset = stage1_dataset(training_roots(cfg) if cfg.stage == 1 else [cfg.data_root], tuple(mcfg.image_hw))
         n_items = len(dataset)
     total = run_length(cfg, n_items, info)
     cfg = dataclasses.replace(cfg, steps=total)
@@ -662,6 +687,14 @@ def build_parser() -> argparse.ArgumentParser:
     d = TrainConfig()
     p = argparse.ArgumentParser(prog="tgsformer train", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", dest="data_root", default=d.data_root, help="Occ-ScanNet-format dataset root")
+    p.add_argument(
+        "--also-data",
+        dest="extra_data_roots",
+        action="append",
+        default=[],
+        metavar="ROOT",
+        help="stage 1: another dataset root whose training frames join --data's (repeatable)",
+    )
     p.add_argument("--out", dest="out_dir", default=d.out_dir, help="run folder (resumed if it holds a train state)")
     p.add_argument("--stage", type=int, choices=(1, 2), default=d.stage)
     p.add_argument("--preset", default=d.preset, help="model preset: tiny or paper")
@@ -746,13 +779,15 @@ def main(argv: list[str] | None = None) -> int:
         kw["loss"] = dataclasses.replace(kw["loss"], **loss_kw)
     else:
         kw["loss"] = LossConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in loss_kw.items()})
-    if not Path(kw["data_root"]).exists():
-        print(f"tgsformer train: dataset root {kw['data_root']} does not exist (generate one with 'tgsformer generate')", file=sys.stderr)
-        return 2
+    kw["extra_data_roots"] = tuple(kw.get("extra_data_roots") or ())
+    for root in (kw["data_root"], *kw["extra_data_roots"]):
+        if not Path(root).exists():
+            print(f"tgsformer train: dataset root {root} does not exist (generate one with 'tgsformer generate')", file=sys.stderr)
+            return 2
     if args.print_class_weights:
         from tgsformer_core.classes import CLASS_NAMES
 
-        counts = class_voxel_counts(kw["data_root"], "train")
+        counts = class_voxel_counts([kw["data_root"], *kw["extra_data_roots"]], "train")
         weights = class_weights_from_counts(counts)
         print(
             json.dumps(
