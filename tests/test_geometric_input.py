@@ -124,5 +124,12 @@ def test_stage1_trains_on_several_roots(tmp_path):
     cfg = dict(data_root=roots[0], extra_data_roots=(roots[1],), steps=2, batch_size=2, log_every=1, warmup_steps=1, progress=False, threads=1)
     summary = train(TrainConfig(out_dir=str(tmp_path / "run"), class_weights="inverse_log", **cfg))
     assert summary["steps"] == 2
-    with pytest.raises(InputError, match="only stage 1"):
-        train(TrainConfig(out_dir=str(tmp_path / "run2"), stage=2, **cfg))
+    # stage 2 'scenes': both roots' scene0000_00, each with a fresh memory at its first frame
+    s2 = train(TrainConfig(out_dir=str(tmp_path / "run2"), stage=2, init=str(tmp_path / "run" / "checkpoint"), **{**cfg, "steps": 4, "batch_size": 1}))
+    assert s2["steps"] == 4
+    from tgsformer_core.training.run_log import read_csv
+
+    rows = read_csv(tmp_path / "run2" / "loss.csv")
+    assert [(int(r["scene_pos"]), int(r["scene_frame"])) for r in rows] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    with pytest.raises(InputError, match="'scenes' mode only"):
+        train(TrainConfig(out_dir=str(tmp_path / "run3"), stage=2, stage2_mode="windows", **cfg))

@@ -68,10 +68,10 @@ class TrainConfig:
     data_root: str = "data/synthetic"
     """Occ-ScanNet-format dataset root (real Occ-ScanNet, -mini, or our synthetic benchmark)."""
     extra_data_roots: tuple[str, ...] = ()
-    """Stage 1: further Occ-ScanNet-format roots whose training frames join ``data_root``'s (e.g.
-    two synthetic worlds, whose generators name their scenes alike: each root reads its own
-    files, so equal scene names do not collide). Class weights count the frames of every root.
-    Stage 2 refuses them (its scene memory is keyed by scene name)."""
+    """Further dataset roots whose training frames (stage 1) or scenes (stage 2 'scenes') join
+    ``data_root``'s, e.g. two synthetic worlds. Their generators name scenes alike: each root
+    reads its own files and scenes are told apart by index, so equal names do not collide.
+    Class weights count the frames of every root. Stage 2 'windows' refuses them."""
     out_dir: str = "runs/tiny_stage1"
     """Where checkpoints, configs, the loss CSV and plot go."""
     stage: int = 1
@@ -276,6 +276,8 @@ def count_scene_frames(dataset) -> list[int]:
     its per-frame stream files on disk (cheap: no image is read), capped by ``max_frames``."""
     from tgsformer_core.data._formats import stream_pkl_relpath
 
+    if isinstance(dataset, ScenesOfSeveralRoots):
+        return [n for p in dataset.parts for n in count_scene_frames(p)]
     out = []
     for scene in dataset.scenes:
         probe = dataset.root / stream_pkl_relpath(dataset.phase, scene, "00000")
@@ -465,9 +467,36 @@ def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
     config_to_yaml(mcfg, out / "model_config.yaml")
 
 
+class ScenesOfSeveralRoots:
+    """Stage 2 scenes of several EmbodiedOcc-format datasets, one index space (root after root).
+    Scenes are told apart by index, never by name (a memory is reset at each scene's first
+    frame), so two generators' equal scene names do not collide."""
+
+    def __init__(self, parts: list) -> None:
+        self.parts = parts
+        self.scenes = [s for p in parts for s in p.scenes]
+        self._offsets = [0]
+        for p in parts:
+            self._offsets.append(self._offsets[-1] + len(p))
+
+    def __len__(self) -> int:
+        return self._offsets[-1]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        for k, p in enumerate(self.parts):
+            if index < self._offsets[k + 1]:
+                return p[index - self._offsets[k]]
+        raise IndexError(f"index {index} out of range for {len(self)} scenes")
+
+
 def _embodied_dataset(cfg: TrainConfig, image_hw):
     from tgsformer_core.data.embodied import EmbodiedScanNetDataset
 
+    if cfg.extra_data_roots:
+        if cfg.embodied_root is not None:
+            raise InputError("extra_data_roots: each root must hold its own scene_occ/ (embodied_root names one for data_root alone)")
+        parts = [EmbodiedScanNetDataset(r, split="train", image_hw=tuple(image_hw), max_frames=cfg.max_scene_frames) for r in training_roots(cfg)]
+        return ScenesOfSeveralRoots(parts)
     root = cfg.embodied_root or cfg.data_root
     occ = None if cfg.embodied_root is None else cfg.data_root
     return EmbodiedScanNetDataset(root, split="train", image_hw=tuple(image_hw), occscannet_root=occ, max_frames=cfg.max_scene_frames)
@@ -501,8 +530,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     device = info.device
     out = Path(cfg.out_dir)
     random.seed(cfg.seed)
-    if cfg.extra_data_roots and cfg.stage != 1:
-        raise InputError(f"extra_data_roots: only stage 1 trains on several roots (stage 2 keys its scene memory by scene name), got stage {cfg.stage}")
+    if cfg.extra_data_roots and cfg.stage == 2 and cfg.stage2_mode != "scenes":
+        raise InputError("extra_data_roots: stage 2 takes several roots in 'scenes' mode only")
     cw = resolve_class_weights(cfg.class_weights, training_roots(cfg))
     if cw is not None:
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_weights=cw))
@@ -525,7 +554,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         # every process steps the same number of frames per epoch (DDP): the smallest share
         n_items = epoch_frames(frame_counts, 0, cfg.seed, info) * info.world_size
     else:
-        dataset = stage1_dataset(training_roots(cfg) if cfg.stage == 1 else [cfg.data_root], tuple(mcfg.image_hw))
+        dataset = stage1_dataset(training_roots(cfg), tuple(mcfg.image_hw))
         n_items = len(dataset)
     total = run_length(cfg, n_items, info)
     cfg = dataclasses.replace(cfg, steps=total)
@@ -693,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="ROOT",
-        help="stage 1: another dataset root whose training frames join --data's (repeatable)",
+        help="another dataset root whose training frames (stage 1) or scenes (stage 2) join --data's (repeatable)",
     )
     p.add_argument("--out", dest="out_dir", default=d.out_dir, help="run folder (resumed if it holds a train state)")
     p.add_argument("--stage", type=int, choices=(1, 2), default=d.stage)
@@ -793,6 +822,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dumps(
                 {
                     "data": kw["data_root"],
+                    "also_data": list(kw["extra_data_roots"]),
                     "split": "train",
                     "classes": list(CLASS_NAMES),
                     "voxel_counts": counts,
