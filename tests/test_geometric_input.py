@@ -133,3 +133,28 @@ def test_stage1_trains_on_several_roots(tmp_path):
     assert [(int(r["scene_pos"]), int(r["scene_frame"])) for r in rows] == [(0, 0), (0, 1), (1, 0), (1, 1)]
     with pytest.raises(InputError, match="'scenes' mode only"):
         train(TrainConfig(out_dir=str(tmp_path / "run3"), stage=2, stage2_mode="windows", **cfg))
+
+
+def test_floor_height_moves_with_the_world_frame():
+    """A world frame 1.5 m above the floor (``floor_z_m = -1.5``) gives the embeddings of the
+    same view in a frame on the floor: only heights above the floor matter."""
+    from tgsformer_core.runtime.pipeline import MappingPipeline
+
+    torch.manual_seed(0)
+    model = TGSFormer(small_tiny_config(**{"lifter.geometric_input": True})).eval()
+    torch.nn.init.normal_(model.lifter.geometric.mlp[2].weight)  # as if trained: the branch matters
+    pipeline = MappingPipeline(model)
+    frame = random_frame(model.cfg, B=1)
+    F_d = torch.rand(1, model.depth_prior.out_channels, 240, 320)
+    on_floor = model.lifter(frame.depth, F_d, frame.K, frame.T_world_cam)[0]
+    shifted = frame.T_world_cam.clone()
+    shifted[:, 2, 3] -= 1.5
+    pipeline.floor_z_m = -1.5
+    assert model.cfg.lifter.floor_z_m == -1.5 and model.lifter.cfg.floor_z_m == -1.5
+    moved = model.lifter(frame.depth, F_d, frame.K, shifted)[0]
+    assert_close(moved.features, on_floor.features, atol=1e-5, rtol=1e-5)  # float32 of z - floor
+    pipeline.floor_z_m = 0.0
+    wrong = model.lifter(frame.depth, F_d, frame.K, shifted)[0]
+    assert (wrong.features - on_floor.features).abs().max() > 1e-2
+    with pytest.raises(ValueError, match="finite"):
+        pipeline.floor_z_m = float("nan")

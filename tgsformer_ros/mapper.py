@@ -222,6 +222,7 @@ class MapperNode(Node):
                 )
             except (FileNotFoundError, ValueError, RuntimeError) as e:
                 raise StartupError(f"cannot load the model (checkpoint={self.cfg.checkpoint!r}, preset={self.cfg.preset!r}): {type(e).__name__}: {e}") from e
+        pipeline.floor_z_m = self.cfg.floor_z_m
         if self.cfg.spill_config().bounded:
             pipeline.configure_spill(self.cfg.spill_config())
         self.pipeline = pipeline

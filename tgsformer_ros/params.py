@@ -102,6 +102,7 @@ class MapperConfig:
     sync_slop_s: float = _p(0.02, "max stamp difference between image, depth and camera_info of one frame", None, False, (0.0, 10.0))
     time_jump_back_s: float = _p(1.0, "an image stamp this much older than the last processed one resets the map (a looped bag)", None, False, (0.001, DAY_S))
     min_confidence: float = _p(0.0, "occupied voxels whose class probability is below this are not published", None, False, (0.0, 1.0))
+    floor_z_m: float = _p(0.0, "z of the floor in the world frame (metres): a model with geometric input reads heights above it (set it when the map frame's origin is not on the floor)", None, True, (-1000.0, 1000.0))
     output_mode: str = _p("splat", "global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)", _choice(OUTPUT_MODES))
     map_publish_period_s: float = _p(2.0, "period of ~/map, ~/map_updates and ~/map_markers (latched, built on their own thread); 0 disables (a load / reset still publishes)", None, False, (0.0, 3_600.0))
     publish_markers: bool = _p(True, "publish ~/map_markers (one CUBE_LIST per (block, class), stable ids, changed ones only)")

@@ -12,6 +12,7 @@ docstring says so.
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -165,12 +166,19 @@ class LifterConfig:
     initial embedding (:mod:`~tgsformer_core.models.geometric_input`: height above the floor,
     height below the camera, the world surface normal from the depth map), so semantics can be
     read from shape and not only from colour. It assumes the world frame's z axis points up and
-    z = 0 is the floor (ScanNet, Occ-ScanNet and our generator). Off in every shipped preset; a
-    checkpoint without it gains a zero-initialised branch (outputs unchanged until trained)."""
+    the floor lies at ``floor_z_m``. Off in every preset; a checkpoint without it gains a
+    zero-initialised branch (outputs unchanged until trained)."""
+    floor_z_m: float = 0.0
+    """World z of the floor (metres), the reference of the geometric input's height (0 in
+    Occ-ScanNet and our generator; the node's ``floor_z_m`` parameter sets it for a map frame
+    whose origin is not on the floor). Unused without ``geometric_input``."""
 
     def __post_init__(self) -> None:
         o = "LifterConfig"
         self.geometric_input = bool(self.geometric_input)
+        self.floor_z_m = float(self.floor_z_m)
+        if not math.isfinite(self.floor_z_m):
+            raise ConfigError(f"{o}.floor_z_m: expected a finite number, got {self.floor_z_m}")
         self.grid_hw = _int_tuple(o, "grid_hw", self.grid_hw, 2)
         for n in ("min_depth_m", "max_depth_m", "scale_min_m", "scale_max_m"):
             _positive(o, n, getattr(self, n))

@@ -6,7 +6,7 @@ tops horizontal at 0.7 m, walls vertical, ceilings horizontal overhead. The pose
 (world +z is up), the depth map gives the surface, so every lifted pixel gets, before any
 learning:
 
-- ``height``: world z of the point (metres above the floor, the world frame's z = 0), encoded as
+- ``height``: world z of the point minus the floor's (``floor_z_m``, metres), encoded as
   ``z / 2`` and ``sin / cos(2 pi z / lambda)`` for ``lambda`` in :data:`HEIGHT_WAVELENGTHS_M`;
 - ``below_camera``: camera z minus point z, ``/ 2`` (the same without trusting the floor height);
 - ``normal``: the unit surface normal in the world frame, from the back-projected neighbours
@@ -49,9 +49,10 @@ def geometric_features(
     uv: Tensor,  # [B, P, 2] integer-valued pixel coordinates (u column, v row) of the samples
     depth: Tensor,  # [B, P] metres: depth of each sample (as lifted)
     K: Tensor,  # [B, 3, 3]
-    T_world_cam: Tensor,  # [B, 4, 4] camera optical frame -> world (z up, floor at z = 0)
+    T_world_cam: Tensor,  # [B, 4, 4] camera optical frame -> world (z up, floor at z = floor_z_m)
     min_depth_m: float,
     max_depth_m: float,
+    floor_z_m: float = 0.0,
 ) -> Tensor:
     """``[B, P, N_FEATURES]``: height encoding, height below the camera, world normal, its flag
     (see the module docstring). Invalid samples (depth 0) get finite values the caller masks."""
@@ -62,12 +63,12 @@ def geometric_features(
     u, v = uv[..., 0].to(dt), uv[..., 1].to(dt)
     p_cam = _backproject_cam(u, v, depth, K)
     p_world = p_cam @ R.transpose(-1, -2) + t[:, None]
-    z = p_world[..., 2]
+    z = p_world[..., 2] - floor_z_m
     feats = [z[..., None] / 2]
     for lam in HEIGHT_WAVELENGTHS_M:
         a = (2 * math.pi / lam) * z
         feats += [torch.sin(a)[..., None], torch.cos(a)[..., None]]
-    feats.append(((t[:, None, 2] - z) / 2)[..., None])
+    feats.append(((t[:, None, 2] - floor_z_m - z) / 2)[..., None])
 
     ui, vi = uv[..., 0].long(), uv[..., 1].long()
     s = STEP_PX

@@ -115,7 +115,7 @@ class GaussianLifter(nn.Module):
         fd = F.grid_sample(F_d, grid[:, None].to(F_d.dtype), mode="bilinear", align_corners=False)  # [B, D, 1, P]
         x = self.proj(fd[:, :, 0].transpose(1, 2))  # [B, P, E]
         if self.geometric is not None:
-            geo = geometric_features(depth_m, uv, depth, K, T_world_cam, c.min_depth_m, c.max_depth_m)
+            geo = geometric_features(depth_m, uv, depth, K, T_world_cam, c.min_depth_m, c.max_depth_m, c.floor_z_m)
             x = x + self.geometric(geo.to(x.dtype))
         emb = self.norm(x)
         q_cam = rotmat_to_quat(T_world_cam[:, :3, :3].to(depth.dtype))  # [B, 4]

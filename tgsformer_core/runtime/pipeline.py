@@ -147,6 +147,18 @@ class MappingPipeline:
         self.spill = None
         self.configure_spill(spill)
 
+    @property
+    def floor_z_m(self) -> float:
+        """World z of the floor, the height reference of a model with ``lifter.geometric_input``."""
+        return self.cfg.lifter.floor_z_m
+
+    @floor_z_m.setter
+    def floor_z_m(self, z: float) -> None:
+        z = float(z)
+        if not math.isfinite(z):
+            raise ValueError(f"floor_z_m: expected a finite number, got {z}")
+        self.cfg.lifter.floor_z_m = z  # the lifter reads it at every frame (the same config object)
+
     def configure_spill(self, spill) -> None:
         """Set the bounded-RAM policy (``SpillConfig`` or None: unbounded); keeps what is spilled."""
         from tgsformer_core.mapping.spill import SpillStore
