@@ -148,8 +148,10 @@ def test_argmax_flips_within_rounding_are_tolerated_and_bounded(pipeline, frames
     s = sorted(base.voxels)[1]
     margins = base.margins[s]
     occupied = {v[:3]: v for v in base.voxels[s]}
-    # pretend the closest calls at the argmax went the other way on the recording machine
-    close = sorted((margins.get(k), k) for k in occupied)[:2]
+    # pretend the closest calls at the argmax that this machine does not see as within rounding
+    # (margin above PROB_TOL here) went the other way on the recording machine, whose sidecar
+    # says they were within rounding there
+    close = [mk for mk in sorted((margins.get(k), k) for k in occupied) if mk[0] > gn.PROB_TOL][:2]
     recorded = {k: set(v) for k, v in base.voxels.items()}
     for _, k in close:
         recorded[s].discard(occupied[k])

@@ -2,20 +2,20 @@
 
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
-reach what the shipped model measured minus a small margin. Measured on this room (2026-12-17,
-1 thread, runs/fresh_room9b.py of the training worktree): shipped model local frustum IoU 43.3,
-embodied IoU 52.8 / mIoU 21.5; the previous release's checkpoint (d68df51) 42.6, 53.9 / 23.1,
-e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. On this one room the previous
-release maps better on the embodied protocol (on the 10-room unseen split the two are within
-0.5 IoU / 0.1 mIoU), so these bounds tell the shipped model apart from 9d98537's and from a broken
-or mis-aligned checkpoint, not from the previous release.
+reach what the shipped model measured minus a small margin. Measured on this room (2026-12-18,
+1 thread, runs/fresh_room.py, 2-core AMD EPYC, AVX2): the shipped model (issue 24: world v3 + v2,
+geometric input) local frustum IoU 45.8 / mIoU 20.7, embodied IoU 53.4 / mIoU 26.2; the release
+it replaced (c7e2692's tiny9b_s2) 43.2, 53.1 / 21.6 on the same machine (43.3, 52.8 / 21.5 on an
+AVX-512 Xeon); d68df51's 42.6, 53.9 / 23.1, e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5,
+50.2 / 16.2. The local IoU and embodied mIoU bounds tell the shipped model apart from every
+earlier release; the embodied IoU bound (which d68df51 and e6e3367 also pass on this one room)
+catches a broken or mis-aligned checkpoint.
 
 Across CPUs (issue 23) the same model and room give other numbers, because the network's
 voxel-key decisions flip where float rounding puts a coordinate on a voxel face
-(bags/golden_numerics.py): on an AMD EPYC (AVX2) this room measures 43.2 / 53.1 / 21.6 against the
-Xeon's (AVX-512) 43.3 / 52.8 / 21.5, and 43.2 / 53.1 / 21.6 again under ATEN_CPU_CAPABILITY=default,
-NPY_DISABLE_CPU_FEATURES=X86_V3 and MKL_CBWR=COMPATIBLE + ONEDNN_MAX_CPU_ISA=SSE41 (2026-12-18). The
-margins below (1.0-1.3 points) are at least 4x that spread.
+(bags/golden_numerics.py): for the previous release an AMD EPYC (AVX2) measured 43.2 / 53.1 / 21.6
+against the Xeon's (AVX-512) 43.3 / 52.8 / 21.5. The margins below (1.2-1.4 points) are at least
+4x that spread; this release was measured on the EPYC only.
 """
 
 from __future__ import annotations
@@ -57,6 +57,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.42, local["fov"]  # measured 0.433 (previous model 0.426, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.515, embodied["global"]  # measured 0.528 (previous model 0.539, 9d98537's 0.502)
-    assert embodied["global"]["miou"] >= 0.205, embodied["global"]  # measured 0.215 (previous model 0.231, 9d98537's 0.162)
+    assert local["fov"]["iou"] >= 0.445, local["fov"]  # measured 0.458 (previous release 0.432, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.52, embodied["global"]  # measured 0.534 (previous release 0.531, 9d98537's 0.502)
+    assert embodied["global"]["miou"] >= 0.25, embodied["global"]  # measured 0.262 (previous release 0.216, 9d98537's 0.162)

@@ -50,6 +50,8 @@ lifter:
   init_scale_logit: 0.0
   init_opacity_logit: 0.0
   init_sem_std: 0.0
+  geometric_input: true
+  floor_z_m: 0.0
 encoder_block:
   n_blocks: 2
   sparse_voxel_m: 0.12
