@@ -65,13 +65,17 @@ def start_mapper(log_path: Path, extra: list[str] | None = None) -> subprocess.P
     return subprocess.Popen(cmd + list(extra or []), env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT)
 
 
-def stop(proc: subprocess.Popen) -> None:
+def stop_mapper(proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
+    """SIGINT a node process (the mapper finishes its frame and exits), SIGKILL it after
+    ``timeout_s``, and reap it. The one stop of every process :func:`start_mapper`-like code
+    starts (golden, demo, start-up benchmark, ROS tests)."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _wait(pred, timeout: float, proc: subprocess.Popen | None = None) -> bool:
@@ -128,7 +132,7 @@ def replay_through_node(
     finally:
         if recorder is not None:
             recorder.close()
-        stop(proc)
+        stop_mapper(proc)
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)

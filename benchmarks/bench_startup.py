@@ -24,13 +24,14 @@ from __future__ import annotations
 import argparse
 import os
 import random
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bags.golden import stop_mapper
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,12 +51,7 @@ def time_to_ready(env: dict[str, str], timeout_s: float = 120.0) -> float:
                 break
         raise RuntimeError(f"the node printed no 'mapper ready' line within {timeout_s:.0f} s (rc {proc.poll()})")
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_mapper(proc, 20.0)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,13 +52,6 @@ def call(node, srv_type, name: str, timeout: float = 20.0):
 
 def stop_mapper(proc, timeout_s: float = 30.0) -> None:
     """SIGINT the mapper process (it finishes its frame and exits); kill it after ``timeout_s``."""
-    import signal
-    import subprocess
+    from bags.golden import stop_mapper as stop
 
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    stop(proc, timeout_s)

@@ -11,7 +11,6 @@ would be best effort, but the test must not lose its handful of frames.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -19,6 +18,8 @@ import time
 import numpy as np
 import pytest
 from _ros_fixtures import call, spun_node, wait_for
+
+from bags.golden import stop_mapper
 
 pytestmark = pytest.mark.ros
 
@@ -69,11 +70,7 @@ def start_node(tmp_path, domain, name, *params):
 
 
 def stop_node(proc, log):
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    stop_mapper(proc, 30.0)
     log.close()
 
 

@@ -6,7 +6,6 @@ input that must leave the node up, counted, and the map intact.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -15,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _ros_fixtures import call, spun_node, wait_for
+
+from bags.golden import stop_mapper
 
 pytestmark = pytest.mark.ros
 
@@ -69,11 +70,7 @@ def mapper(scene, domain):
     log = (scene["root"] / "mapper.log").open("w")
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     yield proc
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    stop_mapper(proc, 20.0)
     log.close()
 
 

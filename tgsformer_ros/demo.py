@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -140,6 +139,7 @@ def run_demo(
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from bags.golden import stop_mapper
     from bags.play import BagPlayer
     from tgsformer_core.evaluation.metrics import format_table
 
@@ -228,11 +228,7 @@ def run_demo(
             "worker_p50_ms": watcher.get("worker_p50_ms"),
         }
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_mapper(proc, 30.0)
         log_file.close()
         ex.shutdown()
         node.destroy_node()
