@@ -12,7 +12,6 @@ docstring says so.
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ from typing import Any, Literal
 
 import yaml
 
-from tgsformer_core.checks import check_positive
+from tgsformer_core.checks import check_number, check_positive
 from tgsformer_core.errors import ConfigError
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -176,9 +175,7 @@ class LifterConfig:
     def __post_init__(self) -> None:
         o = "LifterConfig"
         self.geometric_input = bool(self.geometric_input)
-        self.floor_z_m = float(self.floor_z_m)
-        if not math.isfinite(self.floor_z_m):
-            raise ConfigError(f"{o}.floor_z_m: expected a finite number, got {self.floor_z_m}")
+        self.floor_z_m = check_number(f"{o}.floor_z_m", self.floor_z_m, error=ConfigError)
         self.grid_hw = _int_tuple(o, "grid_hw", self.grid_hw, 2)
         for n in ("min_depth_m", "max_depth_m", "scale_min_m", "scale_max_m"):
             _positive(o, n, getattr(self, n))

@@ -62,20 +62,21 @@ def geometric_features(
     t = T_world_cam[:, :3, 3].to(dt)
     u, v = uv[..., 0].to(dt), uv[..., 1].to(dt)
     p_cam = _backproject_cam(u, v, depth, K)
-    p_world = p_cam @ R.transpose(-1, -2) + t[:, None]
-    z = p_world[..., 2] - floor_z_m
+    z_world = (p_cam @ R.transpose(-1, -2) + t[:, None])[..., 2]
+    z = z_world - floor_z_m
     feats = [z[..., None] / 2]
     for lam in HEIGHT_WAVELENGTHS_M:
         a = (2 * math.pi / lam) * z
         feats += [torch.sin(a)[..., None], torch.cos(a)[..., None]]
-    feats.append(((t[:, None, 2] - floor_z_m - z) / 2)[..., None])
+    feats.append(((t[:, None, 2] - z_world) / 2)[..., None])
 
     ui, vi = uv[..., 0].long(), uv[..., 1].long()
     s = STEP_PX
     nbr = []
     ok = torch.ones_like(depth, dtype=torch.bool)
+    depth_m = depth_m.to(dt)
     for du, dv in ((s, 0), (-s, 0), (0, s), (0, -s)):
-        dn = _gather_depth(depth_m.to(dt), ui + du, vi + dv)
+        dn = _gather_depth(depth_m, ui + du, vi + dv)
         good = torch.isfinite(dn) & (dn >= min_depth_m) & (dn <= max_depth_m)
         good &= (dn - depth).abs() <= EDGE_RATIO * depth * s
         ok &= good

@@ -154,10 +154,9 @@ class MappingPipeline:
 
     @floor_z_m.setter
     def floor_z_m(self, z: float) -> None:
-        z = float(z)
-        if not math.isfinite(z):
-            raise ValueError(f"floor_z_m: expected a finite number, got {z}")
-        self.cfg.lifter.floor_z_m = z  # the lifter reads it at every frame (the same config object)
+        from tgsformer_core.checks import check_number
+
+        self.cfg.lifter.floor_z_m = check_number("floor_z_m", z)  # the lifter reads it at every frame (the same config object)
 
     def configure_spill(self, spill) -> None:
         """Set the bounded-RAM policy (``SpillConfig`` or None: unbounded); keeps what is spilled."""

@@ -47,6 +47,7 @@ from typing import Any
 import torch
 import yaml
 from torch import Tensor
+from torch.utils.data import ConcatDataset
 
 from tgsformer_core.errors import InputError
 from tgsformer_core.training.distributed import (
@@ -277,7 +278,7 @@ def count_scene_frames(dataset) -> list[int]:
     from tgsformer_core.data._formats import stream_pkl_relpath
 
     if isinstance(dataset, ScenesOfSeveralRoots):
-        return [n for p in dataset.parts for n in count_scene_frames(p)]
+        return [n for d in dataset.datasets for n in count_scene_frames(d)]
     out = []
     for scene in dataset.scenes:
         probe = dataset.root / stream_pkl_relpath(dataset.phase, scene, "00000")
@@ -324,14 +325,12 @@ def scene_stream(dataset, frame_counts: list[int], seed: int, info: DistInfo, po
 
 
 def training_roots(cfg: TrainConfig) -> list[str]:
-    """``data_root`` then ``extra_data_roots`` (stage 1 trains on the frames of all of them)."""
+    """``data_root`` then ``extra_data_roots`` (a run trains on the frames or scenes of all of them)."""
     return [cfg.data_root, *cfg.extra_data_roots]
 
 
 def stage1_dataset(roots: Sequence[str], image_hw: tuple[int, int]):
     """The training frames of every root in ``roots``, one index space (root after root)."""
-    from torch.utils.data import ConcatDataset
-
     from tgsformer_core.data.occscannet import OccScanNetDataset
 
     parts = [OccScanNetDataset(r, split="train", image_hw=tuple(image_hw)) for r in roots]
@@ -467,26 +466,14 @@ def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
     config_to_yaml(mcfg, out / "model_config.yaml")
 
 
-class ScenesOfSeveralRoots:
-    """Stage 2 scenes of several EmbodiedOcc-format datasets, one index space (root after root).
-    Scenes are told apart by index, never by name (a memory is reset at each scene's first
-    frame), so two generators' equal scene names do not collide."""
+class ScenesOfSeveralRoots(ConcatDataset):
+    """Stage 2 scenes of several EmbodiedOcc-format datasets (``datasets``), one index space
+    (root after root). Scenes are told apart by index, never by name (a memory is reset at each
+    scene's first frame), so two generators' equal scene names do not collide."""
 
-    def __init__(self, parts: list) -> None:
-        self.parts = parts
-        self.scenes = [s for p in parts for s in p.scenes]
-        self._offsets = [0]
-        for p in parts:
-            self._offsets.append(self._offsets[-1] + len(p))
-
-    def __len__(self) -> int:
-        return self._offsets[-1]
-
-    def __getitem__(self, index: int) -> dict[str, Any]:
-        for k, p in enumerate(self.parts):
-            if index < self._offsets[k + 1]:
-                return p[index - self._offsets[k]]
-        raise IndexError(f"index {index} out of range for {len(self)} scenes")
+    @property
+    def scenes(self) -> list[str]:
+        return [s for d in self.datasets for s in d.scenes]
 
 
 def _embodied_dataset(cfg: TrainConfig, image_hw):
