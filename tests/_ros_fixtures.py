@@ -41,6 +41,19 @@ def spun_node(name: str) -> Iterator[tuple[object, object]]:
         rclpy.shutdown(context=ctx)
 
 
+def subscribe_diagnostics(node, mapper_name: str, into: dict) -> None:
+    """Subscribe ``node`` to ``/diagnostics``; ``into`` keeps the latest value of every key of the
+    statuses whose name contains ``mapper_name`` (the mapper's counters, as strings)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    def on_msg(m) -> None:
+        for st in m.status:
+            if mapper_name in st.name:
+                into.update({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_msg, 10)
+
+
 def call(node, srv_type, name: str, timeout: float = 20.0):
     """Call service ``name`` with an empty request; the response."""
     cli = node.create_client(srv_type, name)

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from _ros_fixtures import call, spun_node, wait_for
+from _ros_fixtures import call, spun_node, subscribe_diagnostics, wait_for
 
 from bags.golden import stop_mapper
 
@@ -78,7 +78,6 @@ class Listener:
     """Latched map topics + diagnostics of one node name."""
 
     def __init__(self, node, name: str) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
         from visualization_msgs.msg import MarkerArray
@@ -89,7 +88,7 @@ class Listener:
         node.create_subscription(PointCloud2, f"/{name}/map", self.maps.append, latched)
         node.create_subscription(PointCloud2, f"/{name}/map_updates", self.updates.append, latched)
         node.create_subscription(MarkerArray, f"/{name}/map_markers", self.markers.append, latched)
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [self.diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if name in st.name], 10)
+        subscribe_diagnostics(node, name, self.diag)
 
     def get(self, key, default=0.0) -> float:
         return float(self.diag.get(key, default))

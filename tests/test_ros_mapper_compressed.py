@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 import pytest
-from _ros_fixtures import spun_node, stop_mapper, wait_for
+from _ros_fixtures import spun_node, stop_mapper, subscribe_diagnostics, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -45,7 +45,6 @@ def scene(tmp_path_factory):
 
 
 def test_mapping_from_compressed_colour_and_compressed_depth(scene):
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
 
     from bags.play import BagPlayer
@@ -68,7 +67,7 @@ def test_mapping_from_compressed_colour_and_compressed_depth(scene):
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
             node.create_subscription(PointCloud2, f"/{NODE}/occupancy", lambda m: clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), 10)
-            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NODE in st.name], 10)
+            subscribe_diagnostics(node, NODE, diag)
             ok = wait_for(lambda: node.count_subscribers("/cmp/image/compressed") >= 1 and node.count_subscribers("/cmp/depth/compressedDepth") >= 1, 120, proc, "subscriptions")
             assert ok, log_path.read_text()
             assert node.count_subscribers("/cmp/image") == 0 and node.count_subscribers("/cmp/depth") == 0  # no raw subscription beside

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 import pytest
-from _ros_fixtures import call, spun_node, stop_mapper, wait_for
+from _ros_fixtures import call, spun_node, stop_mapper, subscribe_diagnostics, wait_for
 from _scannet_fixtures import K4, ground_truth, mm, render_native, room_scene, scale_K, score, write_export
 
 pytestmark = pytest.mark.ros
@@ -87,7 +87,6 @@ def node_iou(clouds: dict, occupancy: dict) -> float:
 
 def test_node_registers_own_frame_depth_drops_without_tf_and_maps_scannet_native(bags):
     import torch
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 
@@ -111,7 +110,7 @@ def test_node_registers_own_frame_depth_drops_without_tf_and_maps_scannet_native
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
             node.create_subscription(PointCloud2, f"/{NODE}/occupancy", lambda m: clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), 10)
-            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NODE in st.name], 10)
+            subscribe_diagnostics(node, NODE, diag)
             assert wait_for(lambda: node.count_subscribers("/reg/depth/camera_info") >= 1 and node.count_subscribers("/tf_static") >= 1, 120, proc, "subscriptions"), log_path.read_text()
 
             def play(name, expect_frames, topics=None):

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from _ros_fixtures import spun_node, stop_mapper, wait_for
+from _ros_fixtures import spun_node, stop_mapper, subscribe_diagnostics, wait_for
 
 pytestmark = pytest.mark.ros
 pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make venv` (tgsformer_ros/interfaces/build_interfaces.py)")
@@ -46,7 +46,6 @@ def scene(tmp_path_factory):
 
 
 def test_mapping_from_tf_only(scene, domain):
-    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import OccupancyGrid
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
@@ -72,7 +71,7 @@ def test_mapping_from_tf_only(scene, domain):
             node.create_subscription(PointCloud2, f"/{NODE}/occupancy", lambda m: clouds.__setitem__(stamp_ns_from_msg(m.header.stamp), occupancy_from_msg(m)), 10)
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
             node.create_subscription(OccupancyGrid, f"/{NODE}/projected_map", grids.append, latched)
-            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NODE in st.name], 10)
+            subscribe_diagnostics(node, NODE, diag)
             assert wait_for(lambda: node.count_subscribers("/tfm/image") >= 1 and node.count_subscribers("/tf") >= 1, 120, proc, "the mapper's subscriptions"), log_path.read_text()
             assert node.count_subscribers("/tf_static") >= 1, log_path.read_text()
             assert node.count_subscribers("/camera/pose") == 0 and node.count_subscribers("/pose") == 0
@@ -125,7 +124,6 @@ def test_odometry_of_base_link_in_odom_is_composed_with_tf(scene, domain):
     offline pipeline's at the true camera pose), and a pose in a frame TF does not know is dropped
     as ``dropped_pose_frame_mismatch`` instead of being used as map."""
     import torch
-    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -158,7 +156,7 @@ def test_odometry_of_base_link_in_odom_is_composed_with_tf(scene, domain):
             pubs = {k: node.create_publisher(t, f"/odm/{k}", rel) for k, t in (("image", Image), ("depth", Image), ("camera_info", CameraInfo), ("pose", Odometry))}
             static = node.create_publisher(TFMessage, "/tf_static", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
             node.create_subscription(PointCloud2, f"/{node_name}/occupancy", lambda m: clouds.append(occupancy_from_msg(m)), 10)
-            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if node_name in st.name], 10)
+            subscribe_diagnostics(node, node_name, diag)
             assert wait_for(lambda: node.count_subscribers("/odm/pose") >= 1 and node.count_subscribers("/tf_static") >= 1, 120, proc, "subscriptions"), log_path.read_text()
             static.publish(TFMessage(transforms=[msg_from_T(T_map_odom, 0, "map", "TransformStamped", "odom"), msg_from_T(T_base_cam, 0, "base_link", "TransformStamped", "cam_optical")]))
             time.sleep(1.0)

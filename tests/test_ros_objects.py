@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 from _objects_fixtures import which_box, write_object_map
-from _ros_fixtures import spun_node, wait_for
+from _ros_fixtures import spun_node, subscribe_diagnostics, wait_for
 from test_ros_interfaces import DETECTION3DARRAY_HASH
 from test_ros_map_scale import REMAP, start_node, stop_node
 
@@ -93,11 +93,10 @@ def test_objects_topic_service_and_stable_ids(saved_map, far_frames, domain):
             arrays: list = []
             markers: list = []
             diag: dict = {}
-            from diagnostic_msgs.msg import DiagnosticArray
 
             node.create_subscription(Detection3DArray, f"/{NAME}/objects", arrays.append, latched)
             node.create_subscription(MarkerArray, f"/{NAME}/object_markers", markers.append, latched)
-            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: [diag.update({kv.key: kv.value for kv in st.values}) for st in m.status if NAME in st.name], 10)
+            subscribe_diagnostics(node, NAME, diag)
             logtext = lambda: (saved_map / f"{NAME}.log").read_text()  # noqa: E731
             assert wait_for(lambda: arrays and len(_by_box(arrays[-1])) == 3, 120, proc, "~/objects with the three objects"), (logtext(), arrays[-1:] if arrays else None)
             first = _by_box(arrays[-1])
