@@ -194,6 +194,25 @@ def test_sparse_self_encoding_matches_loop_reference():
         assert_close(out[i], acc, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("split", [0, 1, 25, 59, 60])
+def test_sparse_self_encoding_segments_equal_separate_calls(split):
+    """``segment_start`` keeps two sets apart although they share voxels (the DTE's local and
+    history streams overlap in space): the result equals one call per set. Reference: the two
+    calls; the tolerance covers the float summation order of one addmm over both sets' voxels."""
+    torch.manual_seed(1)
+    E, N, v = 6, 60, 0.3
+    conv = SparseSelfEncoding(E, v)
+    with torch.no_grad():
+        conv.bias.normal_()
+    x = torch.randn(N, E)
+    pts = torch.rand(N, 3) * 1.2  # both sets in the same 4 x 4 x 4 voxels
+    got = conv(x, pts, segment_start=split)
+    parts = [conv(x[a:b], pts[a:b]) for a, b in ((0, split), (split, N)) if b > a]
+    assert_close(got, torch.cat(parts), atol=1e-5, rtol=1e-5)
+    if 0 < split < N:
+        assert not torch.allclose(got, conv(x, pts), atol=1e-3)  # without the segments the sets mix
+
+
 def test_deformable_fixed_keypoints_and_constant_features():
     E = 8
     cfg = EncoderBlockConfig(n_learned_points=0, n_weight_groups=2)
@@ -288,13 +307,15 @@ def test_cca_modulation_switches():
     assert_close(ccas["v+a"](*args[:1], torch.zeros(0, E), args[2], torch.zeros(0), args[4], torch.zeros(0, 3)), ccas["v+a"].o.bias.expand(9, E))
 
 
-@pytest.mark.parametrize(("n_local", "n_hist"), [(30, 20), (1, 1), (0, 5), (7, 0), (12, None)])
-def test_dual_temporal_encoder_shared_encodings_equal_per_call_ones(n_local, n_hist):
-    """The DTE encodes each stream's camera-frame means and CCA position encoding once for both
-    directions; the reference is the two encoder calls computing them themselves (the a51de83 /
-    97b7449 code path). Forward: the same ops on the same inputs, so exactly equal (atol = rtol
-    = 0). Backward (stage 2 trains the DTE): the shared encodings sum the gradients of both uses
-    where the reference computes them separately, so equal up to float summation order."""
+@pytest.mark.parametrize(("n_local", "n_hist"), [(30, 20), (1, 1), (0, 5), (7, 0), (12, None), (300, 500)])
+def test_dual_temporal_encoder_one_pass_equals_two_encoder_calls(n_local, n_hist):
+    """The dual stream runs as one pass over both streams' rows
+    (``TemporalEncoder.forward_both_ways``); the reference is the paper's two temporal encoder
+    calls, each encoding its own means (``forward_streams_separately``, the 97b7449 path), and
+    for monocular / empty history the one self-attention call. Forward: equal up to the float
+    summation order of the larger matrix products (atol 1e-5 on unit-scale embeddings).
+    Backward (stage 2 trains the DTE): the same, plus the order in which the two streams'
+    gradient contributions are summed."""
     E = 16
     torch.manual_seed(3)
     dte = DualTemporalEncoder(E, TemporalConfig(mode="dual", n_heads=4), EncoderBlockConfig(n_learned_points=1, n_weight_groups=2), LifterConfig())
@@ -303,20 +324,20 @@ def test_dual_temporal_encoder_shared_encodings_equal_per_call_ones(n_local, n_h
     hist = None if n_hist is None else _random_gs(n_hist, E, spread=0.3, seed=2)
 
     def reference(local, hist):
-        enc = dte.encoder
-        c_l = dte.confidence(local)
         if hist is None or len(hist) == 0:
-            return enc(local, local, c_l, c_l, ctx), None
-        c_h = dte.confidence(hist)
-        return enc(local, hist, c_l, c_h, ctx), enc(hist, local, c_h, c_l, ctx)
+            c_l = dte.confidence(local)
+            return dte.encoder(local, local, c_l, c_l, ctx), None
+        return dte.forward_streams_separately(local, hist, ctx)
 
     got, want = dte(local, hist, ctx), reference(local, hist)
     for a, b in zip(got, want):
         assert (a is None) == (b is None)
         if a is not None:
-            assert_close(a.features, b.features, atol=0, rtol=0)
-            assert_close(a.means, b.means, atol=0, rtol=0)
-    loss = lambda out: sum(o.features.square().sum() + o.means.sum() for o in out if o is not None)  # noqa: E731
+            assert len(a) == len(b)
+            assert_close(a.features, b.features, atol=1e-5, rtol=1e-5)
+            assert_close(a.means, b.means, atol=1e-6, rtol=1e-6)
+            assert_close(a.sem_logits, b.sem_logits, atol=1e-5, rtol=1e-5)
+    loss = lambda out: sum(o.features.square().sum() + o.means.sum() + o.sem_logits.sum() for o in out if o is not None)  # noqa: E731
     grads = []
     for out_of in (lambda: dte(local, hist, ctx), lambda: reference(local, hist)):
         dte.zero_grad()
@@ -327,7 +348,7 @@ def test_dual_temporal_encoder_shared_encodings_equal_per_call_ones(n_local, n_h
         grads.append({n: p.grad.clone() for n, p in dte.named_parameters() if p.grad is not None})
     assert grads[0].keys() == grads[1].keys() and grads[0]
     for n in grads[0]:
-        assert_close(grads[0][n], grads[1][n], atol=1e-5, rtol=1e-5, msg=n)  # summation order of two gradient contributions only
+        assert_close(grads[0][n], grads[1][n], atol=1e-4, rtol=1e-4, msg=n)  # summation order only
 
 
 def test_dual_temporal_encoder_modes():

@@ -156,9 +156,18 @@ class SparseSelfEncoding(nn.Module):
         self,
         x: Tensor,  # [N, E] embeddings (+ anchor encoding)
         means_cam: Tensor,  # [N, 3] camera-frame means, metres
+        segment_start: int | None = None,
     ) -> Tensor:  # [N, E]
+        """``segment_start``: rows ``[:s]`` and ``[s:]`` are two sets that never share a voxel or
+        see each other as neighbours (the DTE's two streams in one call); the result equals two
+        calls on the halves, up to float summation order in the one ``addmm``."""
         N, E = x.shape
         keys = voxel_keys(means_cam, self.voxel_m, site="gse_sparse")  # floor(means_cam / voxel_m)
+        if segment_start is not None and 0 < segment_start < N:
+            # shift the second set past the first along x with a gap of at least one empty voxel
+            shift = torch.zeros_like(keys[0])
+            shift[0] = keys[:, 0].max() - keys[:, 0].min() + 2
+            keys = torch.cat([keys[:segment_start], keys[segment_start:] + shift])
         if keys_in_packing_range(keys):  # one int64 per key: a fast 1-D unique
             packed, inv = torch.unique(pack_keys(keys), return_inverse=True)
             uniq = unpack_keys(packed)
@@ -320,9 +329,11 @@ class GaussianEncoderBlock(nn.Module):
         self.norm_ffn = nn.LayerNorm(embed_dim)
         self.refine = RefinementHead(embed_dim)
 
-    def forward(self, gs: GaussianSet, ctx: CameraContext, means_cam: Tensor | None = None) -> GaussianSet:
+    def forward(self, gs: GaussianSet, ctx: CameraContext, means_cam: Tensor | None = None, segment_start: int | None = None) -> GaussianSet:
         """``means_cam``: ``[N, 3]`` ``ctx.to_cam(gs.means)`` when the caller has it (computed
-        once per block either way: the anchor encoding and the sparse self-encoding share it)."""
+        once per block either way: the anchor encoding and the sparse self-encoding share it).
+        ``segment_start``: ``gs[:s]`` and ``gs[s:]`` are refined as two independent sets (every
+        step but the sparse self-encoding works per Gaussian; that one keeps them apart)."""
         if gs.features is None:
             raise InputError("gs.features: expected [N, E] embeddings, got None")
         if len(gs) == 0:
@@ -331,7 +342,7 @@ class GaussianEncoderBlock(nn.Module):
         if means_cam is None:
             means_cam = ctx.to_cam(gs.means)
         pos = self.anchor(gs, ctx, means_cam)
-        f = self.norm_self(f + self.self_enc(f + pos, means_cam))
+        f = self.norm_self(f + self.self_enc(f + pos, means_cam, segment_start))
         if self.use_image:
             f = self.norm_deform(f + self.deform(f + pos, gs, ctx))
         f = self.norm_ffn(f + self.ffn(f))

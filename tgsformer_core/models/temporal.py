@@ -13,7 +13,10 @@ A temporal encoder is the GSE block (sparse self-encoding, deformable image aggr
 refinement) preceded by a residual + LayerNorm CCA. The DTE shares one temporal encoder between
 the two streams, run on the *input* features of both (``Q_t^c = CCA(Q_t, Q^, C_t, C^)`` and
 ``Q^^c = CCA(Q^, Q_t, C^, C_t)``). Monocular mode (no or empty history) is one-stream
-self-attention ``CCA(Q_t, Q_t, C_t, C_t)``.
+self-attention ``CCA(Q_t, Q_t, C_t, C_t)``. The two directions run as one pass over the
+concatenated streams (``TemporalEncoder.forward_both_ways``: shared projections, two attentions,
+one GSE block whose sparse self-encoding keeps the streams apart); the paper's two calls are
+``DualTemporalEncoder.forward_streams_separately``, the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -71,7 +74,6 @@ class ConfidenceAwareCrossAttention(nn.Module):
             raise InputError(
                 f"CCA: expected source [Ns, {E}], c_query [{Nq}], c_source [Ns]; got {list(source.shape)}, {list(c_query.shape)}, {list(c_source.shape)}"
             )
-        h, d = self.n_heads, E // self.n_heads
         if Ns == 0:  # nothing to attend to: the aggregated output is zero
             return self.o(query.new_zeros(Nq, E))
         Q = self.q(query + (self.pos(xyz_query) if pos_query is None else pos_query))
@@ -81,6 +83,22 @@ class ConfidenceAwareCrossAttention(nn.Module):
             Q = Q * c_query[:, None]
         if self.modulation in ("v", "v+a"):
             V = V * c_source[:, None]
+        out = self._attend(Q, K, V)
+        if self.modulation in ("a", "v+a"):
+            out = out * c_query[:, None]
+        return self.o(out)
+
+    def _attend(
+        self,
+        Q: Tensor,  # [Nq, E] projected queries
+        K: Tensor,  # [Ns, E] projected keys
+        V: Tensor,  # [Ns, E] projected (modulated) values
+    ) -> Tensor:  # [Nq, E] concatenated heads; zeros when Ns = 0
+        """Multi-head scaled dot-product attention, queries chunked to ``max_attention_pairs``."""
+        (Nq, E), Ns = Q.shape, K.shape[0]
+        if Ns == 0:
+            return Q.new_zeros(Nq, E)
+        h, d = self.n_heads, E // self.n_heads
         Kh = K.reshape(Ns, h, d).transpose(0, 1)[None]  # [1, h, Ns, d]
         Vh = V.reshape(Ns, h, d).transpose(0, 1)[None]
         chunk = max(1, self.max_attention_pairs // Ns)
@@ -88,9 +106,32 @@ class ConfidenceAwareCrossAttention(nn.Module):
         for a in range(0, Nq, chunk):
             Qh = Q[a : a + chunk].reshape(-1, h, d).transpose(0, 1)[None]  # [1, h, n, d]
             outs.append(F.scaled_dot_product_attention(Qh, Kh, Vh)[0].transpose(0, 1).reshape(-1, E))
-        out = torch.cat(outs, 0) if outs else Q.new_zeros(0, E)
+        return torch.cat(outs, 0) if outs else Q.new_zeros(0, E)
+
+    def forward_both_ways(
+        self,
+        features: Tensor,  # [Na + Nb, E] embeddings of stream a (rows [:Na]) then stream b
+        confidence: Tensor,  # [Na + Nb] confidence of each primitive in [0, 1]
+        pos: Tensor,  # [Na + Nb, E] self.pos of the camera-frame means
+        n_first: int,  # Na
+    ) -> Tensor:  # [Na + Nb, E]
+        """``cat([forward(a, b, ...), forward(b, a, ...)])`` of the dual stream in one pass: the
+        projections, the modulations and ``W_o`` run once over both streams (the two calls apply
+        the same weights to the same rows); only the two attentions stay separate. Equal to the
+        two calls up to float summation order in the larger matrix products."""
+        Q = self.q(features + pos)
+        K = self.k(features + pos)
+        V = self.v(features)
+        c = confidence[:, None]
+        if self.modulation == "q":
+            Q = Q * c
+        if self.modulation in ("v", "v+a"):
+            V = V * c
+        a = slice(0, n_first)
+        b = slice(n_first, None)
+        out = torch.cat([self._attend(Q[a], K[b], V[b]), self._attend(Q[b], K[a], V[a])], 0)
         if self.modulation in ("a", "v+a"):
-            out = out * c_query[:, None]
+            out = out * c
         return self.o(out)
 
 
@@ -125,6 +166,27 @@ class TemporalEncoder(nn.Module):
         f = self.norm(f + self.cca(f, source.features, c_query, c_source, xq, xs, pq, ps))
         return self.block(query.replace(features=f), ctx, means_cam=xq)
 
+    def forward_both_ways(
+        self,
+        local: GaussianSet,  # Na Gaussians with features
+        history: GaussianSet,  # Nb Gaussians with features
+        c_local: Tensor,  # [Na]
+        c_history: Tensor,  # [Nb]
+        ctx: CameraContext,
+    ) -> tuple[GaussianSet, GaussianSet]:
+        """``(self(local, history, ...), self(history, local, ...))`` as one pass over the
+        concatenated streams: the CCA (:meth:`ConfidenceAwareCrossAttention.forward_both_ways`)
+        and the GSE block (``segment_start`` keeps the streams apart in its sparse
+        self-encoding; everything else works per Gaussian) each run once on ``Na + Nb`` rows
+        instead of twice, which halves the number of small ops of the dual stream."""
+        n = len(local)
+        both = GaussianSet.cat([local, history])
+        xyz = ctx.to_cam(both.means)
+        f = both.features
+        f = self.norm(f + self.cca.forward_both_ways(f, torch.cat([c_local, c_history]), self.cca.pos(xyz), n))
+        out = self.block(both.replace(features=f), ctx, means_cam=xyz, segment_start=n)
+        return out[:n], out[n:]
+
     def encode(self, gs: GaussianSet, ctx: CameraContext) -> tuple[Tensor, Tensor]:
         """``([N, 3] camera-frame means, [N, E] CCA position encoding)`` of ``gs``."""
         xyz = ctx.to_cam(gs.means)
@@ -154,13 +216,18 @@ class DualTemporalEncoder(nn.Module):
             unchanged in ``mode='single'``.
         """
         c_l = self.confidence(local)
-        # each stream's camera-frame means and position encoding, once for both directions
-        xl, pl = self.encoder.encode(local, ctx)
         if history is None or len(history) == 0:
+            xl, pl = self.encoder.encode(local, ctx)
             return self.encoder(local, local, c_l, c_l, ctx, (xl, xl, pl, pl)), None
         c_h = self.confidence(history)
-        xh, ph = self.encoder.encode(history, ctx)
-        local_out = self.encoder(local, history, c_l, c_h, ctx, (xl, xh, pl, ph))
         if self.cfg.mode == "single":
-            return local_out, history
-        return local_out, self.encoder(history, local, c_h, c_l, ctx, (xh, xl, ph, pl))
+            return self.encoder(local, history, c_l, c_h, ctx), history
+        if len(local) == 0:  # the history stream attends to nothing (zero CCA output)
+            return local, self.encoder(history, local, c_h, c_l, ctx)
+        return self.encoder.forward_both_ways(local, history, c_l, c_h, ctx)
+
+    def forward_streams_separately(self, local: GaussianSet, history: GaussianSet, ctx: CameraContext) -> tuple[GaussianSet, GaussianSet]:
+        """Reference of the dual stream (non-empty ``history``, ``mode='dual'``): the two temporal
+        encoder calls of the paper's equations, each with its own encodings (97b7449's path)."""
+        c_l, c_h = self.confidence(local), self.confidence(history)
+        return self.encoder(local, history, c_l, c_h, ctx), self.encoder(history, local, c_h, c_l, ctx)
