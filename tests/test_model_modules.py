@@ -351,6 +351,18 @@ def test_dual_temporal_encoder_one_pass_equals_two_encoder_calls(n_local, n_hist
         assert_close(grads[0][n], grads[1][n], atol=1e-4, rtol=1e-4, msg=n)  # summation order only
 
 
+@pytest.mark.parametrize("modulation", ["none", "q", "a", "v", "v+a"])
+def test_dual_temporal_encoder_one_pass_every_modulation(modulation):
+    """Each of table 6a's modulations gives the same streams in one pass as in the two calls."""
+    E = 16
+    torch.manual_seed(4)
+    dte = DualTemporalEncoder(E, TemporalConfig(mode="dual", n_heads=4, modulation=modulation), EncoderBlockConfig(n_learned_points=1, n_weight_groups=2), LifterConfig())
+    ctx = _ctx(E)
+    local, hist = _random_gs(40, E, spread=0.3, seed=5), _random_gs(25, E, spread=0.3, seed=6)
+    for a, b in zip(dte(local, hist, ctx), dte.forward_streams_separately(local, hist, ctx)):
+        assert_close(a.features, b.features, atol=1e-5, rtol=1e-5)
+
+
 def test_dual_temporal_encoder_modes():
     torch.manual_seed(0)
     E = 16

@@ -78,15 +78,20 @@ class ConfidenceAwareCrossAttention(nn.Module):
             return self.o(query.new_zeros(Nq, E))
         Q = self.q(query + (self.pos(xyz_query) if pos_query is None else pos_query))
         K = self.k(source + (self.pos(xyz_source) if pos_source is None else pos_source))
-        V = self.v(source)
+        Q, V = self._modulate_inputs(Q, self.v(source), c_query, c_source)
+        return self.o(self._modulate_output(self._attend(Q, K, V), c_query))
+
+    def _modulate_inputs(self, Q: Tensor, V: Tensor, c_query: Tensor, c_source: Tensor) -> tuple[Tensor, Tensor]:
+        """Projected ``Q [Nq, E]`` / ``V [Ns, E]`` scaled as the modulation says (``c_* [N]``)."""
         if self.modulation == "q":
             Q = Q * c_query[:, None]
         if self.modulation in ("v", "v+a"):
             V = V * c_source[:, None]
-        out = self._attend(Q, K, V)
-        if self.modulation in ("a", "v+a"):
-            out = out * c_query[:, None]
-        return self.o(out)
+        return Q, V
+
+    def _modulate_output(self, out: Tensor, c_query: Tensor) -> Tensor:
+        """Concatenated heads ``[Nq, E]`` scaled by ``c_query [Nq]`` for 'a' / 'v+a'."""
+        return out * c_query[:, None] if self.modulation in ("a", "v+a") else out
 
     def _attend(
         self,
@@ -119,20 +124,12 @@ class ConfidenceAwareCrossAttention(nn.Module):
         projections, the modulations and ``W_o`` run once over both streams (the two calls apply
         the same weights to the same rows); only the two attentions stay separate. Equal to the
         two calls up to float summation order in the larger matrix products."""
-        Q = self.q(features + pos)
-        K = self.k(features + pos)
-        V = self.v(features)
-        c = confidence[:, None]
-        if self.modulation == "q":
-            Q = Q * c
-        if self.modulation in ("v", "v+a"):
-            V = V * c
-        a = slice(0, n_first)
-        b = slice(n_first, None)
+        x = features + pos
+        Q, V = self._modulate_inputs(self.q(x), self.v(features), confidence, confidence)
+        K = self.k(x)
+        a, b = slice(0, n_first), slice(n_first, None)
         out = torch.cat([self._attend(Q[a], K[b], V[b]), self._attend(Q[b], K[a], V[a])], 0)
-        if self.modulation in ("a", "v+a"):
-            out = out * c
-        return self.o(out)
+        return self.o(self._modulate_output(out, confidence))
 
 
 class TemporalEncoder(nn.Module):
