@@ -447,7 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the summary as JSON here")
     p.add_argument("--objects", default=None, metavar="FILE.json", help="write the objects of the final map here (as 'tgsformer objects --json'; also logged to --rerun)")
     p.add_argument("--threads", type=int, default=0, help="torch / OpenMP threads (0 = OMP_NUM_THREADS, else 1: fastest beside a busy process; see docs/benchmarks.md)")
-    p.add_argument("--floor-z", type=float, default=0.0, metavar="M", help="z of the floor in the bag's world frame (the node's floor_z_m; heights for a model with geometric input)")
+    p.add_argument(
+        "--floor-z", type=float, default=0.0, metavar="M",
+        help="z of the floor in the bag's world frame (the node's floor_z_m; heights for a model with geometric input); with the floor estimate, only until it exists",
+    )  # fmt: skip
+    p.add_argument("--no-estimate-floor", dest="estimate_floor", action="store_false", help="use --floor-z throughout instead of the floor estimated from the depth frames (the node's estimate_floor)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     return p
 
@@ -474,6 +478,7 @@ def main(argv: list[str] | None = None) -> int:
 
         pipeline = MappingPipeline.from_checkpoint(args.checkpoint, device=args.device)
         pipeline.floor_z_m = args.floor_z
+        pipeline.configure_floor_estimation(args.estimate_floor)
         report = run_bag(
             args.bag, pipeline=pipeline, max_frames=args.max_frames, visualizer=viz, progress=args.progress,
             image_topic=args.image_topic, depth_topic=args.depth_topic or None, info_topic=args.info_topic, pose_topic=args.pose_topic,
@@ -497,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = report.summary()
     if objs is not None:
         summary["objects"] = len(objs)
+    summary["floor_z_m"], summary["floor_source"] = round(pipeline.floor_z_m, 3), pipeline.floor_source
     summary.update(thread_settings())
     if report.metrics is not None:
         print(format_table(report.metrics, "embodied protocol (final map)"))

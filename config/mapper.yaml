@@ -46,8 +46,10 @@ mapper:
     time_jump_back_s: 1.0
     # occupied voxels whose class probability is below this are not published  (range [0, 1])
     min_confidence: 0.0
-    # z of the floor in the world frame (metres): a model with geometric input reads heights above it (set it when the map frame's origin is not on the floor)  (range [-1000, 1000]; read-only: restart to change)
+    # z of the floor in the world frame (metres): a model with geometric input reads heights above it; with estimate_floor, only until the floor is estimated (diagnostics floor_z_m / floor_source)  (range [-1000, 1000]; read-only: restart to change)
     floor_z_m: 0.0
+    # estimate the floor's z from the depth frames (the lowest large up-facing surface with nothing below it) and use it instead of floor_z_m once found; false: floor_z_m always  (read-only: restart to change)
+    estimate_floor: true
     # global map voxels: splat (memory splatted on a 0.08 m grid) or primitives (one voxel per stored Gaussian)
     output_mode: splat
     # period of ~/map, ~/map_updates and ~/map_markers (latched, built on their own thread); 0 disables (a load / reset still publishes)  (range [0, 3600])

@@ -223,6 +223,7 @@ class MapperNode(Node):
             except (FileNotFoundError, ValueError, RuntimeError) as e:
                 raise StartupError(f"cannot load the model (checkpoint={self.cfg.checkpoint!r}, preset={self.cfg.preset!r}): {type(e).__name__}: {e}") from e
         pipeline.floor_z_m = self.cfg.floor_z_m
+        pipeline.configure_floor_estimation(self.cfg.estimate_floor)
         if self.cfg.spill_config().bounded:
             pipeline.configure_spill(self.cfg.spill_config())
         self.pipeline = pipeline
@@ -603,6 +604,8 @@ class MapperNode(Node):
             "depth_registration": self.cfg.depth_registration,
             "depth_registration_ms": round(self._registration_ms, 2),
             "free_cells": len(self.free_space),
+            "floor_z_m": round(self.pipeline.floor_z_m, 3),
+            "floor_source": self.pipeline.floor_source,
             **self._map_values(),
         }
 

@@ -122,10 +122,19 @@ class MappingPipeline:
         spill: bounded-RAM policy of the memory (None: unbounded); see
             :mod:`tgsformer_core.mapping.spill`.
         map_block_voxels: voxels per block edge of the global map.
+        estimate_floor: see :meth:`configure_floor_estimation` (on by default, as in the node's
+            ``estimate_floor`` and ``tgsformer run``).
     """
 
     def __init__(
-        self, model, device: torch.device | str = "cpu", min_confidence: float = 0.0, keep_gaussians: bool = False, spill=None, map_block_voxels: int = 16
+        self,
+        model,
+        device: torch.device | str = "cpu",
+        min_confidence: float = 0.0,
+        keep_gaussians: bool = False,
+        spill=None,
+        map_block_voxels: int = 16,
+        estimate_floor: bool = True,
     ) -> None:
         from tgsformer_core.mapping.block_map import BlockMap
 
@@ -146,17 +155,43 @@ class MappingPipeline:
         self._pending_max_scale_m = 0.0
         self.spill = None
         self.configure_spill(spill)
+        self._floor_configured_m = float(self.cfg.lifter.floor_z_m)
+        self.floor_estimator = None
+        self.configure_floor_estimation(estimate_floor)
 
     @property
     def floor_z_m(self) -> float:
-        """World z of the floor, the height reference of a model with ``lifter.geometric_input``."""
+        """World z of the floor the lifter uses now, the height reference of a model with
+        ``lifter.geometric_input``: the estimate (:meth:`configure_floor_estimation`) once there
+        is one, else the configured value."""
         return self.cfg.lifter.floor_z_m
 
     @floor_z_m.setter
     def floor_z_m(self, z: float) -> None:
+        """The configured floor: used as long as no estimate exists (always without estimation)."""
         from tgsformer_core.checks import check_number
 
-        self.cfg.lifter.floor_z_m = check_number("floor_z_m", z)  # the lifter reads it at every frame (the same config object)
+        self._floor_configured_m = check_number("floor_z_m", z)
+        estimate = None if self.floor_estimator is None else self.floor_estimator.z_m
+        self.cfg.lifter.floor_z_m = self._floor_configured_m if estimate is None else estimate  # the lifter reads it at every frame (the same config object)
+
+    @property
+    def floor_source(self) -> str:
+        """'estimated' when the lifter uses the floor estimate, 'configured' otherwise."""
+        return "estimated" if self.floor_estimator is not None and self.floor_estimator.z_m is not None else "configured"
+
+    def configure_floor_estimation(self, enabled: bool) -> None:
+        """Estimate the floor from the frames' depth (:class:`~tgsformer_core.geometry.floor.FloorEstimator`)
+        and use the estimate instead of the configured ``floor_z_m`` once there is one. Only a
+        model with ``lifter.geometric_input`` reads the floor; for any other this is a no-op."""
+        from tgsformer_core.geometry.floor import FloorEstimator
+
+        if enabled and self.cfg.lifter.geometric_input and self.needs_depth:
+            if self.floor_estimator is None:
+                self.floor_estimator = FloorEstimator(self.cfg.lifter.min_depth_m, self.cfg.lifter.max_depth_m)
+        else:
+            self.floor_estimator = None
+            self.cfg.lifter.floor_z_m = self._floor_configured_m
 
     def configure_spill(self, spill) -> None:
         """Set the bounded-RAM policy (``SpillConfig`` or None: unbounded); keeps what is spilled."""
@@ -200,6 +235,9 @@ class MappingPipeline:
 
     def reset(self) -> None:
         self.memory.reset()
+        if self.floor_estimator is not None:
+            self.floor_estimator.reset()
+            self.cfg.lifter.floor_z_m = self._floor_configured_m
         if self.spill is not None:
             self.spill.clear()
         self._absorb_changes()
@@ -257,6 +295,12 @@ class MappingPipeline:
         grid = grid or local_grid_for_pose(T)
         if self.spill is not None:
             self.spill.before_frame(T[:3, 3])
+        floor_ms = None
+        if self.floor_estimator is not None and frame.depth is not None:
+            t_floor = time.perf_counter()
+            z = self.floor_estimator.add(frame.depth[0, 0].cpu(), frame.K[0].cpu(), frame.T_world_cam[0].cpu())
+            self.cfg.lifter.floor_z_m = self._floor_configured_m if z is None else z
+            floor_ms = (time.perf_counter() - t_floor) * 1e3
         with value_checks_deferred(), torch.inference_mode():
             out = self.model.step(frame, self.memory, grid)
         if self.spill is not None:
@@ -264,6 +308,8 @@ class MappingPipeline:
         self._absorb_changes()
         centers, labels, conf = occupied_from_probs(out.probs, grid, self.min_confidence)
         timings = dict(getattr(out, "timings_ms", {}) or {})
+        if floor_ms is not None:
+            timings["floor"] = floor_ms
         timings["total"] = (time.perf_counter() - t0) * 1e3
         self.frames_processed += 1
         return FrameResult(
