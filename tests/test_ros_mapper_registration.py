@@ -130,6 +130,9 @@ def test_node_registers_own_frame_depth_drops_without_tf_and_maps_scannet_native
             assert len(clouds) == N and int(diag.get("dropped_depth_no_transform", 0)) == N, (diag, log_path.read_text()[-3000:])
             play("own", N)
             assert int(diag.get("registered_depth", 0)) == N, diag
+            # the floor estimate (default estimate_floor: true) is on the diagnostics; this room's floor is z = 0
+            assert diag.get("floor_source") in ("estimated", "configured"), diag
+            assert abs(float(diag["floor_z_m"])) <= 0.02, diag
             assert call(node, Trigger, f"/{NODE}/reset").success
             play("aligned", N)
             assert int(diag.get("registered_depth", 0)) == N, diag  # the aligned stream took the old path
