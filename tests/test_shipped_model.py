@@ -3,10 +3,11 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-18,
-1 thread, runs/fresh_room.py, 2-core AMD EPYC, AVX2): the shipped model (issue 24: world v3 + v2,
-geometric input) local frustum IoU 45.8 / mIoU 20.7, embodied IoU 53.4 / mIoU 26.2; the release
-it replaced (c7e2692's tiny9b_s2) 43.2, 53.1 / 21.6 on the same machine (43.3, 52.8 / 21.5 on an
-AVX-512 Xeon); d68df51's 42.6, 53.9 / 23.1, e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5,
+1 thread, runs/fresh_room.py, 2-core AMD EPYC, AVX2): the shipped model (issue 24's third session:
+3,000 more stage-1 steps and one stage-2 epoch from mixgeo_s2) local frustum IoU 47.3 / mIoU 21.0,
+embodied IoU 53.0 / mIoU 26.1; mixgeo_s2 (world v3 + v2, geometric input) 45.8 / 20.7, 53.4 / 26.2;
+the release before (c7e2692's tiny9b_s2) 43.2, 53.1 / 21.6 on the same machine (43.3, 52.8 / 21.5
+on an AVX-512 Xeon); d68df51's 42.6, 53.9 / 23.1, e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5,
 50.2 / 16.2. The local IoU and embodied mIoU bounds tell the shipped model apart from every
 earlier release; the embodied IoU bound (which d68df51 and e6e3367 also pass on this one room)
 catches a broken or mis-aligned checkpoint.
@@ -57,6 +58,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.445, local["fov"]  # measured 0.458 (previous release 0.432, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.52, embodied["global"]  # measured 0.534 (previous release 0.531, 9d98537's 0.502)
-    assert embodied["global"]["miou"] >= 0.25, embodied["global"]  # measured 0.262 (previous release 0.216, 9d98537's 0.162)
+    assert local["fov"]["iou"] >= 0.445, local["fov"]  # measured 0.473 (mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.52, embodied["global"]  # measured 0.530 (mixgeo_s2 0.534, c7e2692 0.531, 9d98537's 0.502)
+    assert embodied["global"]["miou"] >= 0.25, embodied["global"]  # measured 0.261 (mixgeo_s2 0.262, c7e2692 0.216, 9d98537's 0.162)
