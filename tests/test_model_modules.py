@@ -174,14 +174,18 @@ def test_neighbour_table_matches_brute_force(n, dense, monkeypatch):
     assert torch.equal(got, want)
 
 
-def test_sparse_self_encoding_matches_loop_reference():
-    torch.manual_seed(0)
-    E, N, v = 6, 60, 0.3
+def _random_sparse_conv(seed: int, E: int = 6, N: int = 60, v: float = 0.3):
+    """A sparse self-encoding with a random bias and ``N`` random embeddings in 4 x 4 x 4 voxels."""
+    torch.manual_seed(seed)
     conv = SparseSelfEncoding(E, v)
     with torch.no_grad():
         conv.bias.normal_()
-    x = torch.randn(N, E)
-    pts = torch.rand(N, 3) * 1.2
+    return conv, torch.randn(N, E), torch.rand(N, 3) * 1.2
+
+
+def test_sparse_self_encoding_matches_loop_reference():
+    E, N, v = 6, 60, 0.3
+    conv, x, pts = _random_sparse_conv(0, E, N, v)
     out = conv(x, pts)
     keys = torch.floor(pts / v).long()
     W = conv.weight.reshape(27, E, E)
@@ -199,13 +203,8 @@ def test_sparse_self_encoding_segments_equal_separate_calls(split):
     """``segment_start`` keeps two sets apart although they share voxels (the DTE's local and
     history streams overlap in space): the result equals one call per set. Reference: the two
     calls; the tolerance covers the float summation order of one addmm over both sets' voxels."""
-    torch.manual_seed(1)
-    E, N, v = 6, 60, 0.3
-    conv = SparseSelfEncoding(E, v)
-    with torch.no_grad():
-        conv.bias.normal_()
-    x = torch.randn(N, E)
-    pts = torch.rand(N, 3) * 1.2  # both sets in the same 4 x 4 x 4 voxels
+    N = 60
+    conv, x, pts = _random_sparse_conv(1, N=N)  # both sets in the same 4 x 4 x 4 voxels
     got = conv(x, pts, segment_start=split)
     parts = [conv(x[a:b], pts[a:b]) for a, b in ((0, split), (split, N)) if b > a]
     assert_close(got, torch.cat(parts), atol=1e-5, rtol=1e-5)
