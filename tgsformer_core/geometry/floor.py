@@ -20,7 +20,8 @@ than :data:`BELOW_MARGIN_M` below it (nothing solid lies under a floor; under a 
 floor and the walls). The estimate is the lowest candidate: the mean z of the 4 bins centred on
 its densest pair of bins, rounded to :data:`ROUND_M` (the model's inputs do not jitter from
 frame to frame). None until a candidate
-exists: a camera that never sees the floor keeps the configured one.
+exists: a camera that never sees the floor keeps the configured one. One floor per estimator: a
+map that spans storeys keeps the lowest floor seen (reset it per storey).
 """
 
 from __future__ import annotations
