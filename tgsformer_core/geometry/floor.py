@@ -92,22 +92,23 @@ class FloorEstimator:
         world = cam @ T[:3, :3].T + T[:3, 3]
         ok = (d >= self.min_depth_m) & (d <= self.max_depth_m)
         k = NORMAL_STEP
-        c = (slice(k, h - k), slice(k, w - k))  # samples with all four neighbours inside the grid
+        rows, cols = slice(k, h - k), slice(k, w - k)
+        c = (rows, cols)  # samples with all four neighbours inside the grid
+        right, left, below, above = (rows, slice(2 * k, w)), (rows, slice(0, w - 2 * k)), (slice(2 * k, h), cols), (slice(0, h - 2 * k), cols)
         dc = d[c]
         good = ok[c].copy()
-        for sl in ((slice(k, h - k), slice(2 * k, w)), (slice(k, h - k), slice(0, w - 2 * k)), (slice(2 * k, h), slice(k, w - k)), (slice(0, h - 2 * k), slice(k, w - k))):
+        for sl in (right, left, below, above):
             good &= ok[sl] & (np.abs(d[sl] - dc) <= EDGE_RATIO * k * dc)
-        du = world[k : h - k, 2 * k :] - world[k : h - k, : w - 2 * k]
-        dv = world[2 * k :, k : w - k] - world[: h - 2 * k, k : w - k]
-        n = np.cross(du, dv)
+        n = np.cross(world[right] - world[left], world[below] - world[above])
         norm = np.linalg.norm(n, axis=-1)
         good &= norm > 1e-12
         up = good & (np.abs(n[..., 2]) >= np.cos(np.radians(UP_TOLERANCE_DEG)) * np.maximum(norm, 1e-12))
+        z_c = world[c][..., 2]
         # a horizontal surface below the camera faces up, one above it (a ceiling) faces down
-        up &= world[c][..., 2] < T[2, 3]
+        up &= z_c < T[2, 3]
         self.frames += 1
         self._accumulate(self._all_counts, None, world[..., 2][ok])
-        z_up = world[c][..., 2][up]
+        z_up = z_c[up]
         self._accumulate(self._up_counts, self._up_sums, z_up)
         self.n_valid += int(ok.sum())
         self.n_up += int(z_up.size)
