@@ -347,7 +347,9 @@ def test_dual_temporal_encoder_one_pass_equals_two_encoder_calls(n_local, n_hist
         grads.append({n: p.grad.clone() for n, p in dte.named_parameters() if p.grad is not None})
     assert grads[0].keys() == grads[1].keys() and grads[0]
     for n in grads[0]:
-        assert_close(grads[0][n], grads[1][n], atol=1e-4, rtol=1e-4, msg=n)  # summation order only
+        # summation order only: the gradients reach ~140 here (the loss sums squares), where float32
+        # rounding is ~1.6e-5; measured differences up to 1.5e-5 on (30, 20)
+        assert_close(grads[0][n], grads[1][n], atol=1e-4, rtol=1e-4, msg=n)
 
 
 @pytest.mark.parametrize("modulation", ["none", "q", "a", "v", "v+a"])
