@@ -17,6 +17,9 @@
 #   geometric input (SET: model overrides). The A / B pair it ran, one thread each, side by side:
 #       RUN=runs/mix_s1 ALSO=data/synth2_train80 LR=4e-4 STEPS=3000 benchmarks/train_v3_stage1.sh
 #       RUN=runs/mixgeo_s1 ALSO=data/synth2_train80 LR=4e-4 STEPS=3000 SET=lifter.geometric_input=true benchmarks/train_v3_stage1.sh
+#   Issue 24's fourth session: 400 fresh training scenes (seeds 2-4, never trained on), both cores:
+#       RUN=runs/r4_s1 DATA=data/synth3_s2 ALSO="data/synth3_s3 data/synth3_s4 data/synth2_s2 data/synth2_s3" LR=2e-4 STEPS=3000 THREADS=2 \
+#           benchmarks/train_v3_stage1.sh   (generate the five roots first: tgsformer generate --world v3|v2 --seed S --train 80 --val 0)
 #   Dry run of the GPU slice on the CPU (a few steps on a tiny data set):
 #       MODE=gpu DEVICE=cpu PY=.venv/bin/python OUT=/tmp/gpu_dry DATA=/tmp/v3_tiny N_TRAIN=2 RESUME_FROM= STOP_AFTER=3 \
 #           benchmarks/train_v3_stage1.sh
@@ -39,9 +42,9 @@ else
     RUN=${RUN:-runs/v3_s1}
     WORKERS=1
     NICE=(nice -n 10)
-    THREADS=1
+    THREADS=${THREADS:-1}
     DEVICE=${DEVICE:-cpu}
-    export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+    export OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS
 fi
 t0=$SECONDS
 if [ ! -f "$DATA/synthetic_config.json" ]; then
