@@ -1,0 +1,114 @@
+"""The release evaluation of a checkpoint: the runs behind docs/eval_synthetic_val.md and
+docs/eval_synthetic_unseen.md, and those two pages written from their tables.
+
+val (v2 world, seed 0, 12 rooms): the local protocol, then the embodied protocol once per variant
+(no_temporal, tgsformer_c, no_cavf, tgsformer), one process each (the same numbers as one
+``--protocol both --variants all``); unseen (``--world unseen --seed 1``, 10 rooms): both
+protocols for tgsformer and no_temporal. Every run is ``tgsformer eval`` with one torch thread,
+``--jobs`` of them at a time; a run whose ``results.json`` exists is not repeated, so an
+interrupted release evaluation resumes.
+
+    .venv/bin/tgsformer generate --out data/synth2_val12 --world v2 --seed 0 --train 0 --val 12
+    .venv/bin/tgsformer generate --out data/synth2_unseen10 --world unseen --seed 1 --train 0 --val 10
+    .venv/bin/python benchmarks/release_eval.py --checkpoint runs/r4_s2/checkpoint --out runs/release_r4 \\
+        --recipe "issue 24, fourth session: ..."
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+VAL_VARIANTS = ("no_temporal", "tgsformer_c", "no_cavf", "tgsformer")
+
+VAL_TITLE = "# Synthetic val split (12 rooms, 360 frames, never seen in training)"
+UNSEEN_TITLE = (
+    "# Generalisation split (`--world unseen`: 10 rooms of U-shaped floor plans and corridors, camera at 0.35-0.75 m;"
+    " never used in training or to choose a run)"
+)
+
+
+def _machine() -> str:
+    """'2-core AMD EPYC' from this machine's CPU model name and core count."""
+    name = platform.processor() or "CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core {name}"
+
+
+def runs(val_data: str, unseen_data: str) -> list[tuple[str, list[str]]]:
+    """(run name, ``tgsformer eval`` arguments without checkpoint and out) in page order."""
+    out = [("val_local", ["--data", val_data, "--protocol", "local"])]
+    out += [(f"val_embodied_{v}", ["--data", val_data, "--protocol", "embodied", "--variants", v]) for v in VAL_VARIANTS]
+    out.append(("unseen_both", ["--data", unseen_data, "--protocol", "both", "--variants", "tgsformer,no_temporal"]))
+    return out
+
+
+def run_one(name: str, args: list[str], checkpoint: str, out: Path) -> Path:
+    """One evaluation into ``out/name`` (skipped when its results.json exists); returns that folder."""
+    folder = out / name
+    if (folder / "results.json").exists():
+        return folder
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    cmd = ["nice", "-n", "10", sys.executable, "-m", "tgsformer_core.evaluation.evaluate", *args, "--checkpoint", checkpoint, "--out", str(folder), "--no-progress"]
+    log = out / f"{name}.log"
+    with log.open("w") as fh:
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, check=False)
+    if proc.returncode != 0 or not (folder / "results.json").exists():
+        raise RuntimeError(f"{name} failed (exit {proc.returncode}); see {log}")
+    print(f"{name}: done", flush=True)
+    return folder
+
+
+def write_pages(out: Path, checkpoint: str, recipe: str, val_data: str, unseen_data: str, docs: Path) -> None:
+    """docs/eval_synthetic_val.md and docs/eval_synthetic_unseen.md from the runs' tables.md."""
+    when = f"{datetime.date.today().isoformat()}, {_machine()}, 1 thread"
+    val_tables = "\n".join((out / name / "tables.md").read_text().strip() + "\n" for name, _ in runs(val_data, unseen_data)[:-1])
+    (docs / "eval_synthetic_val.md").write_text(
+        f"{VAL_TITLE}\n\nShipped `tiny` checkpoint ({recipe}; recipe in the [model card](model_card.md#recipe-of-the-shipped-model)), "
+        f"from `tgsformer eval --data {val_data} --checkpoint {checkpoint} --protocol local` and `--protocol embodied --variants V` for each "
+        f"variant (one process per protocol / variant, same numbers as one `--protocol both --variants all`; {when}; "
+        f"written by `benchmarks/release_eval.py`).\n\n{val_tables}"
+    )
+    unseen_tables = (out / "unseen_both" / "tables.md").read_text().strip() + "\n"
+    (docs / "eval_synthetic_unseen.md").write_text(
+        f"{UNSEEN_TITLE}\n\nShipped `tiny` checkpoint ({recipe}), from `tgsformer eval --data {unseen_data} --checkpoint {checkpoint} "
+        f"--protocol both --variants tgsformer,no_temporal` ({when}; written by `benchmarks/release_eval.py`).\n\n{unseen_tables}"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--out", required=True, type=Path, help="folder of the runs (one sub-folder each)")
+    p.add_argument("--recipe", required=True, help="one line on what the checkpoint is, for the pages' headers")
+    p.add_argument("--val-data", default="data/synth2_val12")
+    p.add_argument("--unseen-data", default="data/synth2_unseen10")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    a = p.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    todo = runs(a.val_data, a.unseen_data)
+    # the longest runs first, so that the pool's last job is a short one
+    order = sorted(todo, key=lambda r: r[0] not in ("unseen_both", "val_embodied_no_cavf", "val_embodied_tgsformer_c"))
+    with ThreadPoolExecutor(max_workers=a.jobs) as pool:
+        for f in [pool.submit(run_one, name, args, a.checkpoint, a.out) for name, args in order]:
+            f.result()
+    write_pages(a.out, a.checkpoint, a.recipe, a.val_data, a.unseen_data, a.docs)
+    print(f"wrote {a.docs / 'eval_synthetic_val.md'} and {a.docs / 'eval_synthetic_unseen.md'}")
+
+
+if __name__ == "__main__":
+    main()
