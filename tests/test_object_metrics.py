@@ -144,3 +144,20 @@ def test_counts_tp_fp_fn_ignored_and_unknown_space():
     # counts accumulate over scenes
     c.add([_obj("bed", [6, 0.1, 0])], valid[2:], [], _dist, [False])
     assert (c.table()["bed"]["tp"], c.table()["bed"]["fn"]) == (1, 1)
+
+
+def test_coverage_summary_splits_misses_into_the_models_and_the_extractions():
+    from tgsformer_core.evaluation.objects import coverage_summary
+
+    rows = [
+        {"class": "bed", "map_coverage": 0.0, "matched": False},  # the model never mapped it
+        {"class": "bed", "map_coverage": 0.6, "matched": True},
+        {"class": "sofa", "map_coverage": 0.4, "matched": False},  # mapped, but split or off-centre
+        {"class": "table", "map_coverage": 0.19, "matched": True},  # found from a few voxels: still low coverage
+        {"class": "chair", "map_coverage": 0.0, "matched": False},  # not a focus class
+    ]
+    s = coverage_summary({"gt": rows, "fp": []})
+    assert set(s) == {"bed", "sofa", "table"}
+    assert s["bed"] == {"counted": 2, "matched": 1, "low_coverage": 1, "mapped_unmatched": 0}
+    assert s["sofa"] == {"counted": 1, "matched": 0, "low_coverage": 0, "mapped_unmatched": 1}
+    assert s["table"] == {"counted": 1, "matched": 1, "low_coverage": 1, "mapped_unmatched": 0}

@@ -332,10 +332,17 @@ def score_records(records: list[SceneRecord], cfg: ObjectConfig | None = None, d
     }  # fmt: skip
 
 
-def evaluate_objects(data: Path, checkpoint: str | None = None, max_scenes: int | None = None, cfg: ObjectConfig | None = None, progress: bool = True) -> dict:
-    """Run the object evaluation on the val scenes of a generated dataset (module docstring)."""
+def evaluate_objects(
+    data: Path, checkpoint: str | None = None, max_scenes: int | None = None, cfg: ObjectConfig | None = None, progress: bool = True, analyse: bool = False
+) -> dict:
+    """Run the object evaluation on the val scenes of a generated dataset (module docstring);
+    with ``analyse``, also :func:`analyse_records` (``"analysis"``) and its :func:`coverage_summary`."""
     t0 = time.perf_counter()
-    res = score_records(record_scenes(data, checkpoint, max_scenes, progress), cfg, str(data), progress)
+    records = record_scenes(data, checkpoint, max_scenes, progress)
+    res = score_records(records, cfg, str(data), progress)
+    if analyse:
+        res["analysis"] = analyse_records(records, cfg)
+        res["coverage"] = coverage_summary(res["analysis"])
     res["seconds"] = round(time.perf_counter() - t0, 1)
     return res
 
@@ -430,6 +437,28 @@ def analyse_records(records: list[SceneRecord], cfg: ObjectConfig | None = None)
     return {"gt": gts_out, "fp": fps_out}
 
 
+LOW_COVERAGE = 0.2
+"""A counted object whose map coverage (:func:`analyse_records`) is below this is one the map
+(the model) has almost no voxel of in its class: no extraction can be expected to find it."""
+
+
+def coverage_summary(analysis: dict) -> dict:
+    """Per focus class of :func:`analyse_records`' ``gt`` rows: ``counted``, ``matched`` (at
+    0.3 m), ``low_coverage`` (map coverage < :data:`LOW_COVERAGE`: the model's share of the misses)
+    and ``mapped_unmatched`` (coverage >= that, still unmatched: the extraction's share)."""
+    out = {}
+    for c in FOCUS_CLASSES:
+        rows = [g for g in analysis["gt"] if g["class"] == c]
+        low = [g for g in rows if g["map_coverage"] < LOW_COVERAGE]
+        out[c] = {
+            "counted": len(rows),
+            "matched": sum(g["matched"] for g in rows),
+            "low_coverage": len(low),
+            "mapped_unmatched": sum(1 for g in rows if g["map_coverage"] >= LOW_COVERAGE and not g["matched"]),
+        }
+    return out
+
+
 def format_object_table(res: dict, title: str) -> str:
     def f(x):
         return "-" if x is None else f"{x:.2f}"
@@ -450,12 +479,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=None, help="default: the shipped tiny model")
     p.add_argument("--max-scenes", type=int, default=None)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    p.add_argument("--analyse", action="store_true", help="also the per-object analysis of bed / sofa / table (map coverage, pieces, false positives)")
     args = p.parse_args(argv)
     results = []
     for d in args.data:
-        r = evaluate_objects(d, args.checkpoint, args.max_scenes)
+        r = evaluate_objects(d, args.checkpoint, args.max_scenes, analyse=args.analyse)
         results.append(r)
         print(format_object_table(r, str(d)) + "\n")
+        for c, row in r.get("coverage", {}).items():
+            print(f"{c}: {row['counted']} counted, {row['matched']} matched, {row['low_coverage']} with map coverage < {LOW_COVERAGE}, {row['mapped_unmatched']} mapped but unmatched")
     if args.out:
         args.out.write_text(json.dumps(results, indent=2) + "\n")
     return 0
