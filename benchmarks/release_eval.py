@@ -1,5 +1,5 @@
 """The release evaluation of a checkpoint: the runs behind docs/eval_synthetic_val.md and
-docs/eval_synthetic_unseen.md, and those two pages written from their tables.
+docs/eval_synthetic_unseen.md, and those two pages (and docs/efficiency.png) written from them.
 
 val (v2 world, seed 0, 12 rooms): the local protocol, then the embodied protocol once per variant
 (no_temporal, tgsformer_c, no_cavf, tgsformer), one process each (the same numbers as one
@@ -89,6 +89,20 @@ def write_pages(out: Path, checkpoint: str, recipe: str, val_data: str, unseen_d
     )
 
 
+def write_efficiency_plot(out: Path, png: Path) -> None:
+    """docs/efficiency.png: the first val scene's per-frame traces of the four embodied runs in one
+    plot (``plot_efficiency``, as one ``--variants all`` run draws it)."""
+    import json
+
+    from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
+
+    traces = {}
+    for v in ("tgsformer", "no_temporal", "tgsformer_c", "no_cavf"):  # the legend order of the earlier plots
+        for name, t in json.loads((out / f"val_embodied_{v}" / "results.json").read_text()).get("efficiency_traces", {}).items():
+            traces[name] = EmbodiedTrace(**t)
+    plot_efficiency(traces, png)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True)
@@ -107,7 +121,8 @@ def main() -> None:
         for f in [pool.submit(run_one, name, args, a.checkpoint, a.out) for name, args in order]:
             f.result()
     write_pages(a.out, a.checkpoint, a.recipe, a.val_data, a.unseen_data, a.docs)
-    print(f"wrote {a.docs / 'eval_synthetic_val.md'} and {a.docs / 'eval_synthetic_unseen.md'}")
+    write_efficiency_plot(a.out, a.docs / "efficiency.png")
+    print(f"wrote {a.docs / 'eval_synthetic_val.md'}, {a.docs / 'eval_synthetic_unseen.md'} and {a.docs / 'efficiency.png'}")
 
 
 if __name__ == "__main__":
