@@ -103,6 +103,34 @@ def write_efficiency_plot(out: Path, png: Path) -> None:
     plot_efficiency(traces, png)
 
 
+CLASSES = ("ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects")
+VARIANT_LABELS = {"no_temporal": "no temporal fusion", "tgsformer_c": "TGSFormer-C (concatenation)", "no_cavf": "no CAVF (DTE, accumulate)", "tgsformer": "TGSFormer (full)"}
+
+
+def _cells(g: dict) -> str:
+    return " | ".join([f"{100 * g['iou']:.2f}", *(f"{100 * g['per_class'][c]:.2f}" for c in CLASSES), f"{100 * g['miou']:.2f}"])
+
+
+def card_rows(out: Path, label: str) -> str:
+    """The rows of docs/model_card.md's three result tables (val local, val embodied, unseen) for
+    the runs in ``out``, each row starting with ``label``."""
+    import json
+
+    def res(name):
+        return json.loads((out / name / "results.json").read_text())
+
+    loc = res("val_local")["local"]
+    lines = ["val, local:", f"| {label}, camera frustum (ISO, the paper's) | {_cells(loc['fov'])} |", f"| {label}, whole 60x60x36 box | {_cells(loc['box'])} |"]
+    lines.append("val, embodied:")
+    for v in VAL_VARIANTS:
+        e = res(f"val_embodied_{v}")["embodied"][v]
+        lines.append(f"| {label}: {VARIANT_LABELS[v]} | {_cells(e['global'])} | {e['primitives_per_frame']:,.0f} | {e['final_memory_primitives']:,.0f} | {e['final_memory_mb']:.2f} |")
+    u = res("unseen_both")
+    lines += ["unseen:", f"| {label}, local, camera frustum | {_cells(u['local']['fov'])} |"]
+    lines += [f"| {label}, embodied, {VARIANT_LABELS[v]} | {_cells(u['embodied'][v]['global'])} |" for v in ("no_temporal", "tgsformer")]
+    return "\n".join(lines)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True)
@@ -112,7 +140,11 @@ def main() -> None:
     p.add_argument("--unseen-data", default="data/synth2_unseen10")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    p.add_argument("--card-rows", metavar="LABEL", default=None, help="only print the model card's table rows for the finished runs in --out")
     a = p.parse_args()
+    if a.card_rows:
+        print(card_rows(a.out, a.card_rows))
+        return
     a.out.mkdir(parents=True, exist_ok=True)
     todo = runs(a.val_data, a.unseen_data)
     # the longest runs first, so that the pool's last job is a short one
