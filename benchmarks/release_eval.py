@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import subprocess
@@ -92,8 +93,6 @@ def write_pages(out: Path, checkpoint: str, recipe: str, val_data: str, unseen_d
 def write_efficiency_plot(out: Path, png: Path) -> None:
     """docs/efficiency.png: the first val scene's per-frame traces of the four embodied runs in one
     plot (``plot_efficiency``, as one ``--variants all`` run draws it)."""
-    import json
-
     from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
 
     traces = {}
@@ -114,7 +113,6 @@ def _cells(g: dict) -> str:
 def card_rows(out: Path, label: str) -> str:
     """The rows of docs/model_card.md's three result tables (val local, val embodied, unseen) for
     the runs in ``out``, each row starting with ``label``."""
-    import json
 
     def res(name):
         return json.loads((out / name / "results.json").read_text())
