@@ -26,8 +26,11 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from tgsformer_core.classes import CLASS_NAMES
+from tgsformer_core.evaluation.evaluate import VARIANTS as VAL_VARIANTS
+from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
+
 ROOT = Path(__file__).resolve().parents[1]
-VAL_VARIANTS = ("no_temporal", "tgsformer_c", "no_cavf", "tgsformer")
 
 VAL_TITLE = "# Synthetic val split (12 rooms, 360 frames, never seen in training)"
 UNSEEN_TITLE = (
@@ -93,8 +96,6 @@ def write_pages(out: Path, checkpoint: str, recipe: str, val_data: str, unseen_d
 def write_efficiency_plot(out: Path, png: Path) -> None:
     """docs/efficiency.png: the first val scene's per-frame traces of the four embodied runs in one
     plot (``plot_efficiency``, as one ``--variants all`` run draws it)."""
-    from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
-
     traces = {}
     for v in ("tgsformer", "no_temporal", "tgsformer_c", "no_cavf"):  # the legend order of the earlier plots
         for name, t in json.loads((out / f"val_embodied_{v}" / "results.json").read_text()).get("efficiency_traces", {}).items():
@@ -102,7 +103,7 @@ def write_efficiency_plot(out: Path, png: Path) -> None:
     plot_efficiency(traces, png)
 
 
-CLASSES = ("ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects")
+CLASSES = CLASS_NAMES[1:]  # the table columns: every class but empty
 VARIANT_LABELS = {"no_temporal": "no temporal fusion", "tgsformer_c": "TGSFormer-C (concatenation)", "no_cavf": "no CAVF (DTE, accumulate)", "tgsformer": "TGSFormer (full)"}
 
 
