@@ -3,16 +3,16 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-23,
-2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's fifth session: r4_s2 trained on
-400 more fresh rooms) local frustum IoU 50.6 / mIoU 25.3, embodied IoU 57.1 / mIoU 29.6; r4_s2 (the
-release before, fourth session) 46.9 / 23.5, 56.3 / 29.5; on 2026-12-18
+and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's fifth session:
+r6_s2, two more sets of 400 fresh rooms after r4_s2) local frustum IoU 49.7 / mIoU 25.8, embodied
+IoU 58.1 / mIoU 33.1; r5_s2 (one set after r4_s2, not released on its own) 50.6 / 25.3, 57.1 / 29.6;
+r4_s2 (the release before, fourth session) 46.9 / 23.5, 56.3 / 29.5; on 2026-12-18
 (1 thread, runs/fresh_room.py, the same machine type): r3a_s2 (the release before) 47.3 / 21.0,
 53.0 / 26.1; mixgeo_s2 (world v3 + v2, geometric input) 45.8 / 20.7, 53.4 / 26.2; c7e2692's
 tiny9b_s2 43.2, 53.1 / 21.6 (43.3, 52.8 / 21.5 on an AVX-512 Xeon); d68df51's 42.6, 53.9 / 23.1,
-e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. The local IoU bound tells the
-shipped model apart from every earlier release and catches a broken or mis-aligned checkpoint
-frame by frame; the embodied bounds tell it apart from every release before r4_s2 (which is
-within 1 point of it on this one room's embodied scores).
+e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. The embodied mIoU bound tells the
+shipped model apart from every earlier checkpoint; the local IoU bound catches a broken or
+mis-aligned checkpoint frame by frame.
 
 Across CPUs (issue 23) the same model and room give other numbers, because the network's
 voxel-key decisions flip where float rounding puts a coordinate on a voxel face
@@ -60,6 +60,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.49, local["fov"]  # measured 0.506 (r4_s2 0.469, r3a_s2 0.473, mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.557, embodied["global"]  # measured 0.571 (r4_s2 0.563, r3a_s2 0.530, mixgeo_s2 0.534, c7e2692 0.531)
-    assert embodied["global"]["miou"] >= 0.28, embodied["global"]  # measured 0.296 (r4_s2 0.295, r3a_s2 0.261, mixgeo_s2 0.262, c7e2692 0.216)
+    assert local["fov"]["iou"] >= 0.483, local["fov"]  # measured 0.497 (r5_s2 0.506, r4_s2 0.469, r3a_s2 0.473, mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.567, embodied["global"]  # measured 0.581 (r5_s2 0.571, r4_s2 0.563, r3a_s2 0.530, mixgeo_s2 0.534, c7e2692 0.531)
+    assert embodied["global"]["miou"] >= 0.315, embodied["global"]  # measured 0.331 (r5_s2 0.296, r4_s2 0.295, r3a_s2 0.261, mixgeo_s2 0.262, c7e2692 0.216)
