@@ -31,6 +31,7 @@ from tgsformer_core.evaluation.evaluate import VARIANTS as VAL_VARIANTS
 from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
 
 ROOT = Path(__file__).resolve().parents[1]
+UNSEEN_VARIANTS = "tgsformer,no_temporal"  # the unseen run's ``--variants``, as its page quotes it
 
 VAL_TITLE = "# Synthetic val split (12 rooms, 360 frames, never seen in training)"
 UNSEEN_TITLE = (
@@ -56,7 +57,7 @@ def runs(val_data: str, unseen_data: str) -> list[tuple[str, list[str]]]:
     """(run name, ``tgsformer eval`` arguments without checkpoint and out) in page order."""
     out = [("val_local", ["--data", val_data, "--protocol", "local"])]
     out += [(f"val_embodied_{v}", ["--data", val_data, "--protocol", "embodied", "--variants", v]) for v in VAL_VARIANTS]
-    out.append(("unseen_both", ["--data", unseen_data, "--protocol", "both", "--variants", "tgsformer,no_temporal"]))
+    out.append(("unseen_both", ["--data", unseen_data, "--protocol", "both", "--variants", UNSEEN_VARIANTS]))
     return out
 
 
@@ -89,7 +90,7 @@ def write_pages(out: Path, checkpoint: str, recipe: str, val_data: str, unseen_d
     unseen_tables = (out / "unseen_both" / "tables.md").read_text().strip() + "\n"
     (docs / "eval_synthetic_unseen.md").write_text(
         f"{UNSEEN_TITLE}\n\nShipped `tiny` checkpoint ({recipe}), from `tgsformer eval --data {unseen_data} --checkpoint {checkpoint} "
-        f"--protocol both --variants tgsformer,no_temporal` ({when}; written by `benchmarks/release_eval.py`).\n\n{unseen_tables}"
+        f"--protocol both --variants {UNSEEN_VARIANTS}` ({when}; written by `benchmarks/release_eval.py`).\n\n{unseen_tables}"
     )
 
 
@@ -126,7 +127,7 @@ def card_rows(out: Path, label: str) -> str:
         lines.append(f"| {label}: {VARIANT_LABELS[v]} | {_cells(e['global'])} | {e['primitives_per_frame']:,.0f} | {e['final_memory_primitives']:,.0f} | {e['final_memory_mb']:.2f} |")
     u = res("unseen_both")
     lines += ["unseen:", f"| {label}, local, camera frustum | {_cells(u['local']['fov'])} |"]
-    lines += [f"| {label}, embodied, {VARIANT_LABELS[v]} | {_cells(u['embodied'][v]['global'])} |" for v in ("no_temporal", "tgsformer")]
+    lines += [f"| {label}, embodied, {VARIANT_LABELS[v]} | {_cells(u['embodied'][v]['global'])} |" for v in VAL_VARIANTS if v in UNSEEN_VARIANTS.split(",")]
     return "\n".join(lines)
 
 
