@@ -24,14 +24,14 @@ def _two_checkpoints(tmp_path, cfg_b=None):
     model = TGSFormer(cfg)
     model.train()
     model.forward_mono(random_frame(cfg, seed=1))  # BatchNorm statistics away from their init
-    save_checkpoint(model, cfg, tmp_path / "a")
+    save_checkpoint(model, cfg, tmp_path / "a", metadata={"stage": 2, "step": 10})
     torch.manual_seed(1)
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.1 * torch.randn_like(p))
     model.forward_mono(random_frame(cfg, seed=2))
     model_b = model if cfg_b is None else TGSFormer(cfg_b)
-    save_checkpoint(model_b, cfg if cfg_b is None else cfg_b, tmp_path / "b")
+    save_checkpoint(model_b, cfg if cfg_b is None else cfg_b, tmp_path / "b", metadata={"stage": 2, "step": 20})
     return tmp_path / "a", tmp_path / "b"
 
 
@@ -74,7 +74,7 @@ def test_written_checkpoint_loads_and_runs_between_its_ends(tmp_path):
     with torch.no_grad():
         out_mid = mid.forward_mono(random_frame(cfg, seed=3), SMALL_GRID)
     assert torch.isfinite(out_mid.stage_probs[0]["dte"]).all()
-    assert json.loads((out / "metadata.json").read_text())["interpolated"]["alpha"] == 0.5
+    assert json.loads((out / "metadata.json").read_text()) == {"stage": 2, "interpolated": {"a": str(a), "b": str(b), "alpha": 0.5}}
 
 
 def test_bad_inputs_are_clear_errors(tmp_path):

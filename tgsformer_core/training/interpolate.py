@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from tgsformer_core.errors import CheckpointError, InputError
-from tgsformer_core.models.checkpoint import CONFIG_NAME, METADATA_NAME, WEIGHTS_NAME, _weights_path
+from tgsformer_core.models.checkpoint import CONFIG_NAME, METADATA_NAME, WEIGHTS_NAME, _weights_path, load_metadata
 
 
 def interpolate_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], alpha: float) -> dict[str, torch.Tensor]:
@@ -56,7 +56,9 @@ def interpolate_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], al
 def interpolate_checkpoints(a: str | Path, b: str | Path, alpha: float, out: str | Path) -> Path:
     """Write the interpolated checkpoint of folders (or weights files) ``a`` and ``b`` to folder ``out``.
 
-    The config is ``a``'s; ``b``'s must be identical (the same architecture). Returns the weights path.
+    The config is ``a``'s; ``b``'s must be identical (the same architecture). ``metadata.json`` keeps
+    the entries both ends agree on (e.g. ``stage``) and adds ``interpolated`` (both paths, ``alpha``).
+    Returns the weights path.
 
     Raises:
         CheckpointError: a file is missing, the configs differ, or the tensors do not match.
@@ -73,7 +75,10 @@ def interpolate_checkpoints(a: str | Path, b: str | Path, alpha: float, out: str
     od.mkdir(parents=True, exist_ok=True)
     save_file(state, str(od / WEIGHTS_NAME), metadata={"format": "tgsformer.model", "interpolated": json.dumps({"a": str(wa), "b": str(wb), "alpha": alpha})})
     (od / CONFIG_NAME).write_text(ca)
-    (od / METADATA_NAME).write_text(json.dumps({"interpolated": {"a": str(wa.parent), "b": str(wb.parent), "alpha": alpha}}, indent=2, sort_keys=True))
+    meta_a, meta_b = load_metadata(wa), load_metadata(wb)
+    meta = {k: v for k, v in meta_b.items() if k in meta_a and meta_a[k] == v}  # what both ends agree on, e.g. their training stage
+    meta["interpolated"] = {"a": str(wa.parent), "b": str(wb.parent), "alpha": alpha}
+    (od / METADATA_NAME).write_text(json.dumps(meta, indent=2, sort_keys=True))
     return od / WEIGHTS_NAME
 
 
