@@ -116,6 +116,8 @@ mapper:
     objects_min_mean_confidence: 0.4
     # a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)  (range [1, 10000000])
     objects_min_part_voxels: 400
+    # an object that vanishes (e.g. its voxels dip below objects_min_voxel_confidence) keeps its id this many map updates: a new object overlapping its last voxels takes the id back (0 = every vanished id retires)  (range [0, 10000])
+    objects_reid_updates: 10
     # where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)  (read-only: restart to change)
     pose_source: topic
     # the camera's optical frame for TF lookups; empty = the image's header.frame_id  (read-only: restart to change)

@@ -309,3 +309,65 @@ def test_find_sorted_by_distance():
     assert [o.mean_probability for o, _ in layer.find("sofa")] == pytest.approx([0.9, 0.6])
     with pytest.raises(InputError, match="class_name"):
         layer.find("floor")
+
+
+def _flicker(layer, bm, obj, blocks, n_gone, start=1):
+    """``obj`` in the map, then below the voxel-confidence threshold for ``n_gone`` updates, then back.
+    Returns (id before, id after, stamp of the return)."""
+    layer.update(bm, _set_voxels(bm, obj, blocks), start)
+    (before,) = layer.objects()
+    faint = {p: (lab, 0.1) for p, (lab, _c) in obj.items()}
+    for t in range(n_gone):
+        layer.update(bm, _set_voxels(bm, faint, blocks), start + 1 + t)
+        assert layer.objects() == []
+    back = start + 1 + n_gone
+    shifted = {(i + 1, j, k): v for (i, j, k), v in obj.items()}  # the map re-splats it one voxel over
+    layer.update(bm, _set_voxels(bm, shifted, blocks), back)
+    (after,) = layer.objects()
+    return before, after, back
+
+
+def test_an_object_that_flickers_out_keeps_its_id():
+    table = CLASS_NAMES.index("table")
+    obj = {(i, j, 0): (table, 0.9) for i in range(2, 8) for j in range(3)}
+    blocks = _all_blocks(obj) | _all_blocks({(i + 1, j, k): v for (i, j, k), v in obj.items()})
+    cfg = ObjectConfig(min_voxels=4, min_mean_confidence=0.0, reid_updates=3)
+    layer = ObjectLayer(cfg)
+    before, after, _ = _flicker(layer, _bm(), obj, blocks, n_gone=3)
+    assert after.id == before.id and after.first_seen_ns == before.first_seen_ns
+    assert layer.counters.reidentified == 1 and layer.counters.created == 1 and layer.counters.removed == 1
+    # held one update too long: a new id, and the old one is never handed out again
+    layer = ObjectLayer(cfg)
+    before, after, back = _flicker(layer, _bm(), obj, blocks, n_gone=4)
+    assert after.id != before.id and after.first_seen_ns == back and layer.counters.reidentified == 0
+    # off: every vanished id retires
+    layer = ObjectLayer(ObjectConfig(min_voxels=4, min_mean_confidence=0.0, reid_updates=0))
+    before, after, _ = _flicker(layer, _bm(), obj, blocks, n_gone=1)
+    assert after.id != before.id
+    with pytest.raises(ConfigError, match="reid_updates"):
+        ObjectConfig(reid_updates=-1)
+
+
+def test_reidentification_needs_overlap_and_gives_each_id_once():
+    """Two objects vanish; what comes back elsewhere is new, and of two parts on one vanished
+    object the larger overlap takes the id."""
+    chair, sofa = CLASS_NAMES.index("chair"), CLASS_NAMES.index("sofa")
+    a = {(i, 0, 0): (chair, 0.9) for i in range(0, 6)}
+    b = {(i, 10, 0): (sofa, 0.9) for i in range(0, 6)}
+    bm = _bm()
+    layer = ObjectLayer(ObjectConfig(min_voxels=2, min_mean_confidence=0.0, reid_updates=5))
+    blocks = _all_blocks(a | b) | _all_blocks({(i, 20, 0): 0 for i in range(6)})
+    layer.update(bm, _set_voxels(bm, a | b, blocks), 1)
+    ids = {o.class_name: o.id for o in layer.objects()}
+    layer.update(bm, _set_voxels(bm, {}, blocks), 2)
+    assert layer.objects() == []
+    # back: a's voxels split into a 4-voxel and a 1-voxel part (a gap), and something new far from b
+    elsewhere = {(i, 20, 0): (sofa, 0.9) for i in range(0, 6)}
+    parts = {(i, 0, 0): (chair, 0.9) for i in (0, 1, 2, 3, 5)}
+    st = layer.update(bm, _set_voxels(bm, parts | elsewhere, blocks), 3)
+    objs = sorted(layer.objects(), key=lambda o: (o.class_name, -o.n_voxels))
+    got = [(o.class_name, o.n_voxels, o.id == ids.get(o.class_name)) for o in objs]
+    assert got == [("chair", 4, True), ("sofa", 6, False)], got  # the 1-voxel part is below min_voxels
+    assert st.reidentified == 1 and st.created == 2
+    live = [c for c in layer._comps]
+    assert len(live) == len(set(live)) and ids["sofa"] not in live

@@ -212,6 +212,7 @@ class MapPublisher:
             "objects_update_ms": 0.0,
             "objects_merges": 0,
             "objects_splits": 0,
+            "objects_reidentified": 0,
         }
         self.published = threading.Event()
         """Set after each publish (tests wait on it)."""
@@ -325,7 +326,7 @@ class MapPublisher:
             counters = self.objects.counters
         ms = (time.perf_counter() - t0) * 1e3
         with self._stats_lock:
-            self.stats.update(objects_update_ms=round(ms, 2), objects_merges=counters.merges, objects_splits=counters.splits)
+            self.stats.update(objects_update_ms=round(ms, 2), objects_merges=counters.merges, objects_splits=counters.splits, objects_reidentified=counters.reidentified)
             if objs is not None:
                 self.stats["objects"] = len(objs)
         if objs is None:

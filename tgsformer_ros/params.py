@@ -138,6 +138,7 @@ class MapperConfig:
     objects_min_voxels: int = _p(60, "an object is reported when it has at least this many 0.08 m voxels", None, False, (1, 10_000_000))
     objects_min_mean_confidence: float = _p(0.4, "an object is reported when the mean class probability of its voxels is at least this (its score)", None, False, (0.0, 1.0))
     objects_min_part_voxels: int = _p(400, "a class-consistent part of a cluster of object voxels (any object class, 26-connected) is an object of its own only with at least this many voxels; smaller parts join the cluster's largest such part (1 = every class-consistent component is an object)", None, False, (1, 10_000_000))
+    objects_reid_updates: int = _p(10, "an object that vanishes (e.g. its voxels dip below objects_min_voxel_confidence) keeps its id this many map updates: a new object overlapping its last voxels takes the id back (0 = every vanished id retires)", None, False, (0, 10_000))
     # ---- robot integration: TF, sensors, the 2D map for Nav2
     pose_source: str = _p("topic", "where the camera pose comes from: topic (the pose topic, composed with TF when its frames are not map_frame / the camera) or tf (map_frame <- camera_frame from /tf + /tf_static at the image stamp; no pose topic)", _choice(POSE_SOURCES), True)
     camera_frame: str = _p("", "the camera's optical frame for TF lookups; empty = the image's header.frame_id", None, True)
@@ -174,7 +175,7 @@ class MapperConfig:
 
         return ObjectConfig(
             min_voxel_confidence=self.objects_min_voxel_confidence, min_voxels=self.objects_min_voxels, min_mean_confidence=self.objects_min_mean_confidence,
-            min_part_voxels=self.objects_min_part_voxels,
+            min_part_voxels=self.objects_min_part_voxels, reid_updates=self.objects_reid_updates,
         )
 
     def sync_config(self, needs_depth: bool) -> FrameSyncConfig:

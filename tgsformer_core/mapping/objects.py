@@ -78,6 +78,11 @@ class ObjectConfig:
     such part, and a cluster without one is one object of its probability-weighted majority class.
     1 = every class-consistent component is an object (no absorption). 400 (tuned on val): a bed or
     sofa part labelled table / furniture / objects by the map's noise stays in the bed or sofa."""
+    reid_updates: int = 10
+    """A vanished component's id is held this many updates: a new component (no overlap with a live
+    one) that overlaps the vanished one's last voxels takes its id back (*re-identified*), so an
+    object whose voxels dip below ``min_voxel_confidence`` for a few frames keeps its id. 0 = off
+    (every vanished id retires for good)."""
 
     def __post_init__(self) -> None:
         check_in_range("min_voxel_confidence", self.min_voxel_confidence, 0.0, 1.0, error=ConfigError)
@@ -86,6 +91,9 @@ class ObjectConfig:
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, int) or x < 1:
                 raise ConfigError(f"{name}: expected an int >= 1, got {x!r}")
+        x = self.reid_updates
+        if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+            raise ConfigError(f"reid_updates: expected an int >= 0, got {x!r}")
 
 
 @dataclass
@@ -93,7 +101,9 @@ class MapObject:
     """One reported object (world / map frame, metres)."""
 
     id: int
-    """Stable id: kept while the object persists (by voxel overlap), never reused."""
+    """Stable id: kept while the object persists (by voxel overlap); an id that vanished is taken
+    back only by a component overlapping its last voxels within ``reid_updates`` updates, never
+    given to another object."""
     label: int
     """Class label (5..11, :data:`OBJECT_LABELS`)."""
     centroid_m: np.ndarray  # [3] float64 mean of the voxel centres
@@ -145,15 +155,16 @@ class _Component:
 @dataclass
 class ObjectEvents:
     """Object events: new ids, vanished ids, merges (ids retired into another), splits (new ids
-    split off an old one)."""
+    split off an old one), re-identifications (a vanished id taken back, not counted as created)."""
 
     created: int = 0
     removed: int = 0
     merges: int = 0
     splits: int = 0
+    reidentified: int = 0
 
     def add(self, other: ObjectEvents) -> None:
-        for name in ("created", "removed", "merges", "splits"):
+        for name in ("created", "removed", "merges", "splits", "reidentified"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
@@ -393,6 +404,9 @@ class ObjectLayer:
         self._next_id = 1
         self._next_cluster = 0
         self._rebuild = False
+        self._vanished: dict[int, tuple[np.ndarray, int, int]] = {}
+        """id -> (sorted voxel keys when it vanished, the update count then, first seen stamp):
+        ids a new component may take back within ``reid_updates`` updates."""
 
     # -- configuration / state ---------------------------------------------------------------
     def configure(self, cfg: ObjectConfig) -> None:
@@ -407,6 +421,7 @@ class ObjectLayer:
         self._comps.clear()
         self._block_comps.clear()
         self._cluster_comps.clear()
+        self._vanished.clear()
         self.counters = ObjectCounters()
         self._rebuild = False
         self.version += 1
@@ -522,6 +537,8 @@ class ObjectLayer:
         st.splits = sum(1 for k in new_with_overlap if k not in new_id)
         st.merges = sum(1 for o in old_with_overlap if o not in taken)
         st.removed = sum(1 for o in affected if o not in taken)
+        reid = self._reidentify(keys, comp, n_new, new_id, taken)
+        st.reidentified = len(reid)
         # replace the affected components
         first_seen: dict[int, int] = {}
         for cid in affected:
@@ -550,7 +567,10 @@ class ObjectLayer:
             idx = idx[so]
             cid = new_id.get(k)
             in_changed = bool(np.isin(blocks[idx], ch_arr).any())
-            if cid is None:
+            if cid is None and k in reid:
+                cid, fs = reid[k]
+                ls = int(stamp_ns)
+            elif cid is None:
                 cid = self._next_id
                 self._next_id += 1
                 st.created += 1
@@ -570,11 +590,63 @@ class ObjectLayer:
             if self._reported(c):
                 reported_after[cid] = self._comps_geometry_key(c)
         self._next_cluster += int(obj_cluster.max()) + 1 if n_new else 0
+        if self.cfg.reid_updates > 0:
+            for cid, c in zip(affected, old):
+                if cid not in taken:
+                    self._vanished[cid] = (np.sort(c.keys), self.counters.updates, c.first_seen_ns)
         st.reported_changed = reported_before != reported_after
         if st.reported_changed:
             self.version += 1
         self.counters.add(st)
         return st
+
+    def _reidentify(self, keys: np.ndarray, comp: np.ndarray, n_new: int, new_id: dict[int, int], taken: set[int]) -> dict[int, tuple[int, int]]:
+        """New components without a live id (``k`` not in ``new_id``) that overlap the last voxels
+        of an id vanished in the last ``reid_updates`` updates take it back, greedily by overlap
+        (ties: older id). Expired ids are dropped. Returns ``{component: (id, first seen stamp)}``.
+
+        Args:
+            keys: ``[M]`` int64 packed voxel keys of this update's relabelled voxels.
+            comp: ``[M]`` their new component index (0 .. n_new - 1).
+        """
+        now = self.counters.updates
+        for cid in [c for c, (_, t, _) in self._vanished.items() if now - t > self.cfg.reid_updates]:
+            del self._vanished[cid]
+        if not self._vanished or not n_new:
+            return {}
+        free = ~np.isin(comp, np.array(list(new_id), dtype=np.int64))
+        vids = [v for v in self._vanished if v not in taken]
+        if not vids or not free.any():
+            return {}
+        vk = np.concatenate([self._vanished[v][0] for v in vids])
+        vt = np.concatenate([np.full(len(self._vanished[v][0]), self._vanished[v][1], np.int64) for v in vids])
+        vi = np.concatenate([np.full(len(self._vanished[v][0]), v, np.int64) for v in vids])
+        # a voxel held by several vanished ids votes for the one that held it last
+        order = np.lexsort((-vt, vk))
+        vk, vi = vk[order], vi[order]
+        first = np.ones(len(vk), bool)
+        first[1:] = vk[1:] != vk[:-1]
+        vk, vi = vk[first], vi[first]
+        fk, fc = keys[free], comp[free]
+        j = np.searchsorted(vk, fk)
+        ok = j < len(vk)
+        hit = np.zeros(len(fk), bool)
+        hit[ok] = vk[j[ok]] == fk[ok]
+        if not hit.any():
+            return {}
+        base = int(vi.max()) + 1
+        u, cnt = np.unique(fc[hit] * base + vi[j[hit]], return_counts=True)
+        pairs = [(int(n), int(p % base), int(p // base)) for p, n in zip(u.tolist(), cnt.tolist())]
+        out: dict[int, tuple[int, int]] = {}
+        used: set[int] = set()
+        for _n, vid, k in sorted(pairs, key=lambda p: (-p[0], p[1], p[2])):
+            if k in out or vid in used:
+                continue
+            out[k] = (vid, self._vanished[vid][2])
+            used.add(vid)
+        for vid in used:
+            del self._vanished[vid]
+        return out
 
     def rebuild(self, bm, stamp_ns: int = 0) -> UpdateStats:
         """Recompute every block of ``bm`` (ids kept by overlap): the full recomputation."""
