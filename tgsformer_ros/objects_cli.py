@@ -25,7 +25,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-voxels", type=int, default=d.min_voxels)
     p.add_argument("--min-mean-confidence", type=float, default=d.min_mean_confidence)
     p.add_argument("--min-part-voxels", type=int, default=d.min_part_voxels)
-    p.add_argument("--reid-updates", type=int, default=d.reid_updates, help="map updates a vanished object's id is held (a saved map is one update: no effect here; kept for the node's parameter set)")
     return p
 
 
@@ -38,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.class_name and args.class_name not in OBJECT_CLASSES:
             raise TGSFormerError(f"--class: expected one of {', '.join(OBJECT_CLASSES)}, got {args.class_name!r}")
-        cfg = ObjectConfig(args.min_voxel_confidence, args.min_voxels, args.min_mean_confidence, args.min_part_voxels, args.reid_updates)
+        cfg = ObjectConfig(args.min_voxel_confidence, args.min_voxels, args.min_mean_confidence, args.min_part_voxels)
         if not args.map.is_file():
             raise TGSFormerError(f"map: {args.map} does not exist")
         pipeline = MappingPipeline.from_checkpoint(args.checkpoint)

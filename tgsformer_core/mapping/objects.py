@@ -593,7 +593,7 @@ class ObjectLayer:
         if self.cfg.reid_updates > 0:
             for cid, c in zip(affected, old):
                 if cid not in taken:
-                    self._vanished[cid] = (np.sort(c.keys), self.counters.updates, c.first_seen_ns)
+                    self._vanished[cid] = (c.keys, self.counters.updates, c.first_seen_ns)  # a component's keys are sorted
         st.reported_changed = reported_before != reported_after
         if st.reported_changed:
             self.version += 1

@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save_file
 
 from tgsformer_core.errors import CheckpointError, InputError
 from tgsformer_core.models.checkpoint import CONFIG_NAME, METADATA_NAME, WEIGHTS_NAME, _weights_path, load_metadata
+from tgsformer_core.models.config import config_from_yaml
 
 
 def interpolate_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], alpha: float) -> dict[str, torch.Tensor]:
@@ -67,14 +68,13 @@ def interpolate_checkpoints(a: str | Path, b: str | Path, alpha: float, out: str
     for w in (wa, wb):
         if not w.is_file() or not (w.parent / CONFIG_NAME).is_file():
             raise CheckpointError(f"interpolate: expected {WEIGHTS_NAME} and {CONFIG_NAME} in {w.parent}, not found")
-    ca, cb = (wa.parent / CONFIG_NAME).read_text(), (wb.parent / CONFIG_NAME).read_text()
-    if ca != cb:
+    if config_from_yaml(wa.parent / CONFIG_NAME) != config_from_yaml(wb.parent / CONFIG_NAME):
         raise CheckpointError(f"interpolate: {wa.parent / CONFIG_NAME} and {wb.parent / CONFIG_NAME} differ: not the same architecture")
     state = interpolate_state(load_file(str(wa)), load_file(str(wb)), alpha)
     od = Path(out)
     od.mkdir(parents=True, exist_ok=True)
     save_file(state, str(od / WEIGHTS_NAME), metadata={"format": "tgsformer.model", "interpolated": json.dumps({"a": str(wa), "b": str(wb), "alpha": alpha})})
-    (od / CONFIG_NAME).write_text(ca)
+    (od / CONFIG_NAME).write_text((wa.parent / CONFIG_NAME).read_text())
     meta_a, meta_b = load_metadata(wa), load_metadata(wb)
     meta = {k: v for k, v in meta_b.items() if k in meta_a and meta_a[k] == v}  # what both ends agree on, e.g. their training stage
     meta["interpolated"] = {"a": str(wa.parent), "b": str(wb.parent), "alpha": alpha}
