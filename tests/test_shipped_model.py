@@ -3,15 +3,16 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-23,
-and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's fifth session:
-r6_s2, two more sets of 400 fresh rooms after r4_s2) local frustum IoU 49.7 / mIoU 25.8, embodied
-IoU 58.1 / mIoU 33.1; r5_s2 (one set after r4_s2, not released on its own) 50.6 / 25.3, 57.1 / 29.6;
+and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's seventh session:
+r78_a0.5, half r67_a0.75, half r8_s2) local frustum IoU 50.1 / mIoU 26.8, embodied IoU 58.5 / mIoU
+34.2; r67_a0.75 (sixth session) 50.7, 58.7 / 32.7; r6_s2 (fifth session, two more sets of 400 fresh
+rooms after r4_s2) 49.7 / 25.8, 58.1 / 33.1; r5_s2 (one set after r4_s2, not released on its own) 50.6 / 25.3, 57.1 / 29.6;
 r4_s2 (the release before, fourth session) 46.9 / 23.5, 56.3 / 29.5; on 2026-12-18
 (1 thread, runs/fresh_room.py, the same machine type): r3a_s2 (the release before) 47.3 / 21.0,
 53.0 / 26.1; mixgeo_s2 (world v3 + v2, geometric input) 45.8 / 20.7, 53.4 / 26.2; c7e2692's
 tiny9b_s2 43.2, 53.1 / 21.6 (43.3, 52.8 / 21.5 on an AVX-512 Xeon); d68df51's 42.6, 53.9 / 23.1,
 e6e3367's 40.7, 54.0 / 21.3 and 9d98537's 32.5, 50.2 / 16.2. The embodied mIoU bound tells the
-shipped model apart from every earlier checkpoint; the local IoU bound catches a broken or
+shipped model apart from every checkpoint before r6_s2; the local IoU bound catches a broken or
 mis-aligned checkpoint frame by frame.
 
 Across CPUs (issue 23) the same model and room give other numbers, because the network's
@@ -60,6 +61,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.492, local["fov"]  # measured 0.507 (r6_s2 0.497, r5_s2 0.506, r4_s2 0.469, r3a_s2 0.473, mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.572, embodied["global"]  # measured 0.587 (r6_s2 0.581, r5_s2 0.571, r4_s2 0.563, r3a_s2 0.530, mixgeo_s2 0.534, c7e2692 0.531)
-    assert embodied["global"]["miou"] >= 0.312, embodied["global"]  # measured 0.327 (r6_s2 0.331, r5_s2 0.296, r4_s2 0.295, r3a_s2 0.261, mixgeo_s2 0.262, c7e2692 0.216)
+    assert local["fov"]["iou"] >= 0.487, local["fov"]  # measured 0.501 (r67_a0.75 0.507, r6_s2 0.497, r5_s2 0.506, r4_s2 0.469, r3a_s2 0.473, mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.570, embodied["global"]  # measured 0.585 (r67_a0.75 0.587, r6_s2 0.581, r5_s2 0.571, r4_s2 0.563, r3a_s2 0.530, mixgeo_s2 0.534, c7e2692 0.531)
+    assert embodied["global"]["miou"] >= 0.327, embodied["global"]  # measured 0.342 (r67_a0.75 0.327, r6_s2 0.331, r5_s2 0.296, r4_s2 0.295, r3a_s2 0.261, mixgeo_s2 0.262, c7e2692 0.216)
