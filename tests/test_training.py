@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tgsformer_core.errors import InputError
 from tgsformer_core.training.run_log import plot_curves, read_csv, running_mean
 from tgsformer_core.training.train import TrainConfig, lr_factor, train
 
@@ -57,6 +58,34 @@ def test_augment_batch_touches_only_images_and_is_seeded():
         assert out["image"].shape == batch["image"].shape and out["image"].dtype == torch.float32
         assert out["image"].min() >= 0 and out["image"].max() <= 1
     assert TrainConfig().appearance_augment is False  # off by default (the paper's recipe has none)
+
+
+def test_augment_batch_class_recolour_labels_pixels_from_the_batch_and_needs_its_geometry():
+    from tgsformer_core.training.train import augment_batch
+
+    g = torch.Generator().manual_seed(1)
+    T = torch.eye(4)
+    T[:3, :3] = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looks along world +x
+    T[:3, 3] = torch.tensor([0.4, 2.4, 1.44])
+    target = torch.zeros(2, 60, 60, 36, dtype=torch.long)
+    target[0, 40] = 3  # a wall 2.8 m ahead in the first frame; nothing labelled in the second
+    batch = {
+        "image": torch.rand(2, 3, 12, 16, generator=g),
+        "depth": torch.full((2, 1, 12, 16), 40 * 0.08 - 0.4),
+        "K": torch.tensor([[10.0, 0.0, 7.5], [0.0, 10.0, 5.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3),
+        "T_world_cam": T.expand(2, 4, 4),
+        "voxel_origin": torch.zeros(2, 3),
+        "target": target,
+    }
+    plain = augment_batch(batch, 0, 5, 0)
+    recol = [augment_batch(batch, 0, s, 0, class_recolour=True) for s in range(5, 13)]
+    assert torch.equal(recol[0]["image"], augment_batch(batch, 0, 5, 0, class_recolour=True)["image"])  # seeded
+    assert any(not torch.equal(r["image"][0], plain["image"][0]) for r in recol)  # the wall is recoloured on some steps
+    assert recol[0]["target"] is batch["target"] and recol[0]["depth"] is batch["depth"]
+    assert all(r["image"].min() >= 0 and r["image"].max() <= 1 for r in recol)
+    with pytest.raises(InputError, match="voxel_origin"):
+        augment_batch({k: v for k, v in batch.items() if k != "voxel_origin"}, 0, 5, 0, class_recolour=True)
+    assert TrainConfig().class_recolour is False  # off by default (not in the paper's recipe)
 
 
 def test_lr_schedule_warmup_then_cosine():

@@ -127,6 +127,10 @@ class TrainConfig:
     appearance_augment: bool = False
     """Also exposure / channel shuffle / grey / blur (:func:`~tgsformer_core.data.augment.appearance_augment`,
     issue 24). Off by default: not in the paper's recipe."""
+    class_recolour: bool = False
+    """Also a colour transform of its own for each class's pixels, labelled from the frame's depth,
+    pose and target (:func:`~tgsformer_core.data.class_recolour.class_recolour`, issue 24). Off by
+    default: not in the paper's recipe."""
     num_workers: int = 0
     seed: int = 0
     device: str = "auto"
@@ -395,14 +399,27 @@ def collate(dataset, indices: list[int]) -> dict[str, Any]:
     return collate_frames([dataset[i] for i in indices])
 
 
-def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int, appearance: bool = False) -> dict[str, Any]:
-    """Photometric jitter of the images (and, with ``appearance``, exposure / channel shuffle /
-    grey / blur), deterministic in ``(seed, step, rank)``; every other key is passed through."""
+def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int, appearance: bool = False, class_recolour: bool = False) -> dict[str, Any]:
+    """Photometric jitter of the images (with ``class_recolour``, first each class's pixels
+    recoloured on their own; with ``appearance``, then exposure / channel shuffle / grey / blur),
+    deterministic in ``(seed, step, rank)``; every other key is passed through."""
     from tgsformer_core.data.augment import appearance_augment, photometric_augment
 
     g = torch.Generator().manual_seed((seed * 1_000_003 + step) * 97 + rank)
     batch = dict(batch)
-    images = [photometric_augment(img, generator=g) for img in batch["image"]]
+    images = list(batch["image"])
+    if class_recolour:
+        from tgsformer_core.data.class_recolour import class_recolour as recolour
+        from tgsformer_core.data.class_recolour import pixel_labels
+
+        missing = [k for k in ("depth", "K", "T_world_cam", "voxel_origin", "target") if k not in batch]
+        if missing:
+            raise InputError(f"class_recolour: the batch has no {', '.join(missing)} (it labels pixels from depth, pose and target)")
+        images = [
+            recolour(img, pixel_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b]), generator=g)
+            for b, img in enumerate(images)
+        ]
+    images = [photometric_augment(img, generator=g) for img in images]
     if appearance:
         images = [appearance_augment(img, generator=g) for img in images]
     batch["image"] = torch.stack(images)
@@ -608,7 +625,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         else:
             batch = collate(dataset, indices)
         if cfg.augment:
-            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment)
+            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment, cfg.class_recolour)
         if cfg.stage == 1:
             terms = mono_loss(proxy, batch, cfg.loss, device)
         else:
@@ -750,6 +767,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--appearance-augment",
         action="store_true",
         help="also exposure / channel shuffle / grey / blur on training images (issue 24; off by default, not the paper's recipe)",
+    )
+    p.add_argument(
+        "--class-recolour",
+        action="store_true",
+        help="also a random colour transform per class, on the pixels its depth lands in (issue 24; off by default, not the paper's recipe)",
     )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)

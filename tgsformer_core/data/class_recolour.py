@@ -1,0 +1,151 @@
+"""Class-region recolouring of training images (issue 24): each semantic class's pixels get their
+own random colour transform, so a class can no longer be told by its colour.
+
+The global :func:`~tgsformer_core.data.augment.appearance_augment` permutes or greys the whole
+image, which keeps every class's colour *relative* to the others (a palette's near-black TV stays
+the darkest thing in the frame). This one works per class: the pixels are labelled from the
+frame's own ground truth (:func:`pixel_labels`: sensor depth back-projected through the pose into
+the frame's labelled voxel grid), and every class present is, with probability ``p_class``,
+given its own channel permutation, channel gains and a blend towards a random colour that keeps
+the pixels' shading. Pixels without a label (no depth, outside the grid, empty or unknown voxels)
+and classes not drawn are left bit for bit as they were.
+
+Training only, off by default (``tgsformer train --class-recolour``; not in the paper's recipe).
+It needs the frame's depth, pose, intrinsics and local target: stage-1 batches carry them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from tgsformer_core.classes import N_CLASSES
+from tgsformer_core.data._formats import VOXEL_SIZE_M
+from tgsformer_core.errors import InputError
+
+NO_LABEL = -1
+""":func:`pixel_labels` of a pixel that has none (no depth, outside the grid, empty or unknown)."""
+
+_LUMA = (0.299, 0.587, 0.114)
+_ALL_PERMS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+_DRAWS_PER_CLASS = 9  # selection, permutation, 3 gains, blend, 3 colour channels
+
+
+@dataclass
+class ClassRecolourConfig:
+    """Probabilities and strengths of :func:`class_recolour`."""
+
+    p_class: float = 0.6
+    """Probability that a class present in the frame is recoloured (each class on its own)."""
+    gain_log: float = 0.5
+    """Channel gains ``exp(e)`` with ``e`` drawn per channel from ``[-gain_log, gain_log]``."""
+    max_blend: float = 0.8
+    """Blend towards a random colour (brightness included) by a weight drawn from ``[0, max_blend]``;
+    the colour is scaled by each pixel's luma relative to the region's mean, so shading and texture
+    survive the blend while the region's brightness does not (a near-black TV can turn pale)."""
+
+
+def pixel_labels(
+    depth_m: Tensor,  # [H, W] or [1, H, W] metres, camera z (0 / NaN / inf: no depth)
+    K: Tensor,  # [3, 3] intrinsics of the H x W image
+    T_world_cam: Tensor,  # [4, 4] camera optical frame -> world
+    voxel_origin: Tensor,  # [3] world corner of voxel (0, 0, 0), metres
+    target: Tensor,  # [X, Y, Z] int labels (0 empty, 255 unknown), x-major world-aligned grid
+    voxel_size_m: float = VOXEL_SIZE_M,
+    offsets_vox: tuple[float, ...] = (0.5, 1.5, -0.5),
+    fill_px: int = 2,
+) -> Tensor:
+    """``[H, W]`` int64 class of the surface each pixel's depth lands on, :data:`NO_LABEL` where
+    there is none (no depth, outside the grid, only empty or unknown voxels there).
+
+    A surface lies on the face of its occupied voxel and sensor depth is noisy, so the point is
+    looked up at each of ``offsets_vox`` (voxels further along the ray; negative: nearer) in
+    turn and the first labelled voxel wins. Then each pixel with depth still without a label takes
+    the most frequent label of the ``(2 fill_px + 1)^2`` window around it (ties: the lower class),
+    which fills the speckle that depth noise leaves at voxel faces (0: off). Labelled pixels keep
+    theirs, so small objects' edges are not eroded.
+    """
+    if depth_m.dim() == 3 and depth_m.shape[0] == 1:
+        depth_m = depth_m[0]
+    if depth_m.dim() != 2:
+        raise InputError(f"depth_m: expected [H, W] or [1, H, W], got {list(depth_m.shape)}")
+    if K.shape != (3, 3) or T_world_cam.shape != (4, 4) or voxel_origin.numel() != 3:
+        raise InputError(
+            f"K / T_world_cam / voxel_origin: expected [3, 3] / [4, 4] / [3], got {list(K.shape)} / {list(T_world_cam.shape)} / {list(voxel_origin.shape)}"
+        )
+    if target.dim() != 3:
+        raise InputError(f"target: expected [X, Y, Z] labels, got {list(target.shape)}")
+    H, W = depth_m.shape
+    z = depth_m.double()
+    valid = torch.isfinite(z) & (z > 0)
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    rays = torch.stack([u, v, torch.ones_like(u)], -1) @ torch.linalg.inv(K.double()).T  # [H, W, 3], camera z = 1
+    z0 = torch.where(valid, z, torch.zeros_like(z))
+    inv_norm = 1.0 / rays.norm(dim=-1)  # metres along the ray -> camera z
+    T = T_world_cam.double()
+    origin = voxel_origin.double().view(1, 1, 3)
+    dims = torch.tensor(target.shape)
+    labels = target.long()
+    out = torch.full((H, W), NO_LABEL, dtype=torch.long)
+    for off in offsets_vox:
+        p_world = (rays * (z0 + off * voxel_size_m * inv_norm)[..., None]) @ T[:3, :3].T + T[:3, 3]
+        idx = torch.floor((p_world - origin) / voxel_size_m).long()  # [H, W, 3]
+        inside = valid & ((idx >= 0) & (idx < dims)).all(-1)
+        idx = torch.where(inside[..., None], idx, torch.zeros_like(idx))
+        lab = labels[idx[..., 0], idx[..., 1], idx[..., 2]]
+        take = (out == NO_LABEL) & inside & (lab > 0) & (lab < N_CLASSES)
+        out = torch.where(take, lab, out)
+    if fill_px > 0:
+        out = _majority(out, valid, fill_px)
+    return out
+
+
+def _majority(labels: Tensor, valid: Tensor, r: int) -> Tensor:
+    """``labels`` ``[H, W]`` with each ``valid`` pixel that has none (:data:`NO_LABEL`) given the
+    most frequent label in its ``(2r+1)^2`` window (ties: the lower class; none there: none)."""
+    has = labels >= 0
+    onehot = torch.zeros(N_CLASSES, *labels.shape)
+    rows, cols = torch.nonzero(has, as_tuple=True)
+    onehot[labels[rows, cols], rows, cols] = 1.0
+    counts = torch.nn.functional.avg_pool2d(onehot[None], 2 * r + 1, stride=1, padding=r)[0]
+    best = counts.argmax(0)  # the first maximum: the lower class on ties
+    found = counts.amax(0) > 0
+    return torch.where(has, labels, torch.where(valid & found, best, torch.full_like(labels, NO_LABEL)))
+
+
+def class_recolour(
+    image: Tensor,  # [3, H, W] RGB in [0, 1]
+    labels: Tensor,  # [H, W] int class per pixel, NO_LABEL where none (pixel_labels)
+    generator: torch.Generator | None = None,
+    config: ClassRecolourConfig | None = None,
+) -> Tensor:
+    """Copy of ``image`` (float32, in ``[0, 1]``) with each drawn class's pixels recoloured; one
+    draw of ``N_CLASSES x 9`` uniforms per image whatever the labels, so one image's content never
+    shifts another's draws."""
+    cfg = config or ClassRecolourConfig()
+    if image.dim() != 3 or image.shape[0] != 3:
+        raise InputError(f"image: expected [3, H, W], got {list(image.shape)}")
+    if labels.shape != image.shape[1:]:
+        raise InputError(f"labels: expected {list(image.shape[1:])}, got {list(labels.shape)}")
+    draws = torch.rand(N_CLASSES, _DRAWS_PER_CLASS, generator=generator).double()
+    x = image.float()
+    out = x.clone()
+    w = torch.tensor(_LUMA, dtype=torch.float32).view(3, 1)
+    for c in range(1, N_CLASSES):
+        d = draws[c]
+        if float(d[0]) >= cfg.p_class:
+            continue
+        mask = labels == c
+        if not bool(mask.any()):
+            continue
+        px = x[:, mask]  # [3, n]
+        perm = list(_ALL_PERMS[min(int(float(d[1]) * len(_ALL_PERMS)), len(_ALL_PERMS) - 1)])
+        gains = torch.exp((2 * d[2:5] - 1) * cfg.gain_log).float().view(3, 1)
+        blend = float(d[5]) * cfg.max_blend
+        colour = d[6:9].float().view(3, 1)
+        luma = (px * w).sum(0, keepdim=True)
+        shade = (luma / (luma.mean() + 1e-3)).clamp(max=3.0)
+        out[:, mask] = ((1 - blend) * px[perm] * gains + blend * colour * shade).clamp(0.0, 1.0)
+    return out.contiguous()
