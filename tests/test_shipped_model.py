@@ -4,8 +4,8 @@ A broken, stale or mis-aligned checkpoint fails here: on a room the model never 
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-23,
 and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's seventh session:
-r78_a0.5, half r67_a0.75, half r8_s2) local frustum IoU 50.1 / mIoU 26.8, embodied IoU 58.5 / mIoU
-34.2; r67_a0.75 (sixth session) 50.7, 58.7 / 32.7; r6_s2 (fifth session, two more sets of 400 fresh
+r89_a0.75, 0.25 r78_a0.5 + 0.75 r9_s2) local frustum IoU 50.8 / mIoU 27.5, embodied IoU 57.6 / mIoU
+32.5; r78_a0.5 (the same session, replaced before release) 50.1 / 26.8, 58.5 / 34.2; r67_a0.75 (sixth session) 50.7, 58.7 / 32.7; r6_s2 (fifth session, two more sets of 400 fresh
 rooms after r4_s2) 49.7 / 25.8, 58.1 / 33.1; r5_s2 (one set after r4_s2, not released on its own) 50.6 / 25.3, 57.1 / 29.6;
 r4_s2 (the release before, fourth session) 46.9 / 23.5, 56.3 / 29.5; on 2026-12-18
 (1 thread, runs/fresh_room.py, the same machine type): r3a_s2 (the release before) 47.3 / 21.0,
@@ -61,6 +61,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.487, local["fov"]  # measured 0.501 (r67_a0.75 0.507, r6_s2 0.497, r5_s2 0.506, r4_s2 0.469, r3a_s2 0.473, mixgeo_s2 0.458, c7e2692 0.432, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.570, embodied["global"]  # measured 0.585 (r67_a0.75 0.587, r6_s2 0.581, r5_s2 0.571, r4_s2 0.563, r3a_s2 0.530, mixgeo_s2 0.534, c7e2692 0.531)
-    assert embodied["global"]["miou"] >= 0.327, embodied["global"]  # measured 0.342 (r67_a0.75 0.327, r6_s2 0.331, r5_s2 0.296, r4_s2 0.295, r3a_s2 0.261, mixgeo_s2 0.262, c7e2692 0.216)
+    assert local["fov"]["iou"] >= 0.493, local["fov"]  # measured 0.508 (r78_a0.5 0.501, r67_a0.75 0.507, r6_s2 0.497, r5_s2 0.506, r4_s2 0.469, c7e2692 0.432, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.561, embodied["global"]  # measured 0.576 (r78_a0.5 0.585, r67_a0.75 0.587, r6_s2 0.581, r5_s2 0.571, r4_s2 0.563, c7e2692 0.531)
+    assert embodied["global"]["miou"] >= 0.310, embodied["global"]  # measured 0.325 (r78_a0.5 0.342, r67_a0.75 0.327, r6_s2 0.331, r5_s2 0.296, r4_s2 0.295, c7e2692 0.216)
