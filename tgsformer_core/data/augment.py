@@ -24,7 +24,8 @@ from torch import Tensor
 
 from tgsformer_core.errors import InputError
 
-_LUMA = (0.299, 0.587, 0.114)
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)
+"""BT.601 luma weights of R, G, B."""
 _RGB2YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 
 
@@ -49,7 +50,7 @@ def _uniform(g: torch.Generator | None, lo: float, hi: float) -> float:
 
 
 def _grey(x: Tensor) -> Tensor:
-    w = torch.tensor(_LUMA, dtype=x.dtype, device=x.device).view(3, 1, 1)
+    w = torch.tensor(LUMA_WEIGHTS, dtype=x.dtype, device=x.device).view(3, 1, 1)
     return (x * w).sum(0, keepdim=True)
 
 
@@ -125,7 +126,8 @@ class AppearanceAugmentConfig:
     """Range of the blur's standard deviation, pixels."""
 
 
-_PERMS = ((0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+CHANNEL_PERMUTATIONS = ((0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+"""The five non-identity orders of the R, G, B channels."""
 
 
 def gaussian_blur(
@@ -158,7 +160,7 @@ def _appearance_one(x: Tensor, g: torch.Generator | None, cfg: AppearanceAugment
     if cfg.gamma > 1:
         x = x.clamp(0.0, 1.0) ** float(math.exp((2 * u[1] - 1) * math.log(cfg.gamma)))
     if u[2] < cfg.p_channel_shuffle:
-        x = x[list(_PERMS[min(int(u[3] * len(_PERMS)), len(_PERMS) - 1)])]
+        x = x[list(CHANNEL_PERMUTATIONS[min(int(u[3] * len(CHANNEL_PERMUTATIONS)), len(CHANNEL_PERMUTATIONS) - 1)])]
     if u[4] < cfg.p_grey:
         x = _grey(x).expand(3, -1, -1)
     if u[5] < cfg.p_blur:

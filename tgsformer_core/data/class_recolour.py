@@ -23,13 +23,13 @@ from torch import Tensor
 
 from tgsformer_core.classes import N_CLASSES
 from tgsformer_core.data._formats import VOXEL_SIZE_M
+from tgsformer_core.data.augment import CHANNEL_PERMUTATIONS, LUMA_WEIGHTS
 from tgsformer_core.errors import InputError
 
 NO_LABEL = -1
 """:func:`pixel_labels` of a pixel that has none (no depth, outside the grid, empty or unknown)."""
 
-_LUMA = (0.299, 0.587, 0.114)
-_ALL_PERMS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+_ALL_PERMS = ((0, 1, 2), *CHANNEL_PERMUTATIONS)  # the identity included
 _DRAWS_PER_CLASS = 9  # selection, permutation, 3 gains, blend, 3 colour channels
 
 
@@ -132,7 +132,7 @@ def class_recolour(
     draws = torch.rand(N_CLASSES, _DRAWS_PER_CLASS, generator=generator).double()
     x = image.float()
     out = x.clone()
-    w = torch.tensor(_LUMA, dtype=torch.float32).view(3, 1)
+    w = torch.tensor(LUMA_WEIGHTS, dtype=torch.float32).view(3, 1)
     for c in range(1, N_CLASSES):
         d = draws[c]
         if float(d[0]) >= cfg.p_class:
