@@ -236,15 +236,22 @@ def _listening_addrs(pid: int) -> list[str]:
     return addrs
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _free_ports(n: int) -> list[int]:
+    """``n`` distinct free loopback ports: the sockets stay bound until all are drawn, so the
+    kernel cannot hand the same port out twice (one after the other, it may)."""
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_serve_binds_loopback_only():
-    grpc_port, web_port = _free_port(), _free_port()
+    grpc_port, web_port = _free_ports(2)
     v = RerunVisualizer(sink="serve", host="localhost", port=grpc_port, web_port=web_port)
     try:
         addrs = _listening_addrs(v.server_pid)
