@@ -25,6 +25,7 @@ from tgsformer_core.classes import N_CLASSES
 from tgsformer_core.data._formats import VOXEL_SIZE_M
 from tgsformer_core.data.augment import CHANNEL_PERMUTATIONS, LUMA_WEIGHTS
 from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.camera import backproject
 
 NO_LABEL = -1
 """:func:`pixel_labels` of a pixel that has none (no depth, outside the grid, empty or unknown)."""
@@ -81,16 +82,18 @@ def pixel_labels(
     z = depth_m.double()
     valid = torch.isfinite(z) & (z > 0)
     v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    rays = torch.stack([u, v, torch.ones_like(u)], -1) @ torch.linalg.inv(K.double()).T  # [H, W, 3], camera z = 1
-    z0 = torch.where(valid, z, torch.zeros_like(z))
-    inv_norm = 1.0 / rays.norm(dim=-1)  # metres along the ray -> camera z
-    T = T_world_cam.double()
+    uv = torch.stack([u, v], -1).view(1, H * W, 2)
+    Kd, T = K.double()[None], T_world_cam.double()[None]
+    z0 = torch.where(valid, z, torch.zeros_like(z)).view(1, H * W)
+    surface = backproject(uv, z0, Kd, T).view(H, W, 3)  # world points at the sensor depth
+    ray = backproject(uv, torch.ones_like(z0), Kd, T).view(H, W, 3) - T[0, :3, 3]  # world direction, camera z = 1
+    ray_unit = ray / ray.norm(dim=-1, keepdim=True)
     origin = voxel_origin.double().view(1, 1, 3)
     dims = torch.tensor(target.shape)
     labels = target.long()
     out = torch.full((H, W), NO_LABEL, dtype=torch.long)
     for off in offsets_vox:
-        p_world = (rays * (z0 + off * voxel_size_m * inv_norm)[..., None]) @ T[:3, :3].T + T[:3, 3]
+        p_world = surface + (off * voxel_size_m) * ray_unit
         idx = torch.floor((p_world - origin) / voxel_size_m).long()  # [H, W, 3]
         inside = valid & ((idx >= 0) & (idx < dims)).all(-1)
         idx = torch.where(inside[..., None], idx, torch.zeros_like(idx))

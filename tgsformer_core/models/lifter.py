@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from tgsformer_core.classes import N_OCCUPIED_CLASSES
 from tgsformer_core.errors import InputError
+from tgsformer_core.geometry.camera import backproject
 from tgsformer_core.geometry.gaussians import GaussianSet, rotmat_to_quat
 from tgsformer_core.models.config import LifterConfig
 from tgsformer_core.models.geometric_input import GeometricInput, geometric_features
@@ -71,19 +72,6 @@ def sample_depth_grid(
     u = (cell % gw) * cw + pick % cw
     uv = torch.stack([u, v], -1).to(depth_m.dtype)
     return depth, uv, valid
-
-
-def backproject(
-    uv: Tensor,  # [B, P, 2] pixel coordinates
-    depth: Tensor,  # [B, P] metres (camera z)
-    K: Tensor,  # [B, 3, 3]
-    T_world_cam: Tensor,  # [B, 4, 4]
-) -> Tensor:
-    """``[B, P, 3]`` world points of pixels at depth ``z``: ``T_world_cam (z K^-1 [u, v, 1])``."""
-    ones = torch.ones_like(uv[..., :1])
-    rays = torch.cat([uv, ones], -1) @ torch.linalg.inv(K).transpose(-1, -2)  # [B, P, 3], z = 1
-    p_cam = rays * depth[..., None]
-    return p_cam @ T_world_cam[:, :3, :3].transpose(-1, -2) + T_world_cam[:, None, :3, 3]
 
 
 class GaussianLifter(nn.Module):
