@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import find_namespace_packages, setup
 
 PACKAGE = "tgsformer_ros"
 
@@ -12,8 +12,16 @@ setup(
     description="TGSFormer: online semantic occupancy mapping from a moving camera, with a ROS 2 node",
     license="Apache-2.0",
     python_requires=">=3.10",
-    packages=find_packages(include=["tgsformer_core", "tgsformer_core.*", "tgsformer_ros", "tgsformer_ros.*", "msg_conversions", "msg_conversions.*", "bags", "bags.*"]),
-    package_data={"tgsformer_core": ["models/presets/*.yaml", "checkpoints/*/*.safetensors", "checkpoints/*/*.yaml", "checkpoints/*/*.json", "geometry/native/*.c"]},
+    # Namespace packages too: the data folders (checkpoints/tiny, models/presets, geometry/native's
+    # sources) are then declared, so a wheel or a colcon install carries them without setuptools'
+    # "absent from the packages configuration" fallback (tests/test_packaging.py builds one).
+    packages=find_namespace_packages(
+        include=["tgsformer_core", "tgsformer_core.*", "tgsformer_ros", "tgsformer_ros.*", "msg_conversions", "msg_conversions.*", "bags", "bags.*"],
+        exclude=["*.__pycache__", "bags.golden", "bags.golden.*"],
+    ),
+    package_data={
+        "tgsformer_core": ["models/presets/*.yaml", "checkpoints/*/*.safetensors", "checkpoints/*/*.yaml", "checkpoints/*/*.json", "geometry/native/*.c"]
+    },
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
