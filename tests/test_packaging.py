@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+NATIVE_SOURCES = sorted(p.name for p in (ROOT / "tgsformer_core/geometry/native").glob("*.c"))  # the tree's C kernels
 
 
 def _tracked_copy(dst: Path) -> Path:
@@ -55,15 +56,15 @@ def wheel(tmp_path_factory) -> tuple[Path, str]:
 def test_the_wheel_carries_the_run_time_files(wheel):
     whl, log = wheel
     names = set(zipfile.ZipFile(whl).namelist())
-    tracked_c = sorted(p.name for p in (ROOT / "tgsformer_core/geometry/native").glob("*.c"))
-    assert tracked_c, "no native kernel sources in the tree"
+    assert NATIVE_SOURCES, "no native kernel sources in the tree"
     expected = [
         "tgsformer_core/checkpoints/tiny/model.safetensors",
         "tgsformer_core/checkpoints/tiny/config.yaml",
         "tgsformer_core/checkpoints/tiny/metadata.json",
         "tgsformer_core/models/presets/tiny.yaml",
         "tgsformer_core/models/presets/paper.yaml",
-        *(f"tgsformer_core/geometry/native/{c}" for c in tracked_c),
+        *(f"tgsformer_core/geometry/native/{c}" for c in NATIVE_SOURCES),
+        "bags/golden.py",  # `python -m bags.golden`, beside the bag folder the wheel leaves out
         "tgsformer_ros-0.1.0.data/data/share/tgsformer_ros/package.xml",
         "tgsformer_ros-0.1.0.data/data/share/tgsformer_ros/launch/mapper.launch.py",
         "tgsformer_ros-0.1.0.data/data/share/tgsformer_ros/config/mapper.yaml",
@@ -111,4 +112,4 @@ def test_the_installed_wheel_loads_the_shipped_model(wheel, tmp_path):
     assert got["parameters"] == sum(t.numel() for t in model.state_dict().values())
     assert got["metadata"] == load_metadata(here)
     assert got["paper_embed_dim"] == load_preset("paper").embed_dim
-    assert got["native_sources"] == sorted(p.name for p in (ROOT / "tgsformer_core/geometry/native").glob("*.c"))
+    assert got["native_sources"] == NATIVE_SOURCES
