@@ -280,14 +280,21 @@ class BagPlayer:
         return dict(self._skipped)
 
     def wait_for_subscribers(self, timeout_s: float = 5.0, topics: Seq[str] | None = None, count: int = 1) -> bool:
-        """Wait until each output topic (or ``topics``) has ``count`` matched subscriptions."""
-        want = [self._outs[t] for t in (topics if topics is not None else self._outs)]
+        """Wait until each output topic (or ``topics``) has ``count`` matched subscriptions.
+
+        ``topics`` may name ``/clock`` (with ``publish_clock``): a node on sim time that plays a
+        second bag must match the new ``/clock`` publisher too, or the first frames precede
+        its clock."""
+        pubs = {t: o.publisher for t, o in self._outs.items()}
+        if self._clock_pub is not None:
+            pubs[T.CLOCK] = self._clock_pub
+        want = [pubs[t] for t in (topics if topics is not None else self._outs)]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if all(o.publisher.get_subscription_count() >= count for o in want):
+            if all(p.get_subscription_count() >= count for p in want):
                 return True
             time.sleep(0.01)
-        return all(o.publisher.get_subscription_count() >= count for o in want)
+        return all(p.get_subscription_count() >= count for p in want)
 
     # -- playback -----------------------------------------------------------------------------------
     def start(self) -> threading.Thread:

@@ -108,6 +108,8 @@ def test_play_and_record_bytes_equal(ros, bag, tmp_path):
         assert set(player.output_topics) == expected_out
         assert rec_all.wait_for(sorted(expected_out | {T.CLOCK}))
         assert player.wait_for_subscribers(5.0)
+        assert player.wait_for_subscribers(5.0, topics=[T.CLOCK, "/robot/pose"], count=1)  # /clock can be waited for
+        assert not player.wait_for_subscribers(0.05, topics=[T.CLOCK], count=2)  # one recorder, not two
         report = player.play()
         n_clock = report.published[T.CLOCK]
         assert wait_until(lambda: rec_all.counts.get(T.COLOR_IMAGE) == 4 and rec_all.counts.get(T.CLOCK, 0) == n_clock)

@@ -117,13 +117,27 @@ def test_far_future_stamp_is_dropped_and_does_not_poison_later_frames():
     sync = make(max_future_s=1.0, stale_after_s=2.0)
     fifty_years = 50 * 365 * 24 * 3600 * S
     feed(sync, T0 + fifty_years, T=pose())
-    assert kinds(sync.poll(T0, 0)) == [(Kind.DROP, Reason.FUTURE)]
+    assert kinds(sync.poll(T0, 0)) == [(Kind.RETRY, Reason.RETRIED)]  # the clock may be behind: it waits
+    assert kinds(sync.poll(T0, 400 * MS)) == []  # still waiting (a retry is reported once)
+    assert kinds(sync.poll(T0, 500 * MS)) == [(Kind.DROP, Reason.FUTURE)]  # pose_wait_s later, still ahead
     for i in range(1, 4):  # later frames at the right time are all mapped
         t = T0 + i * 100 * MS
         feed(sync, t, T=pose(i))
         sync.mapped(ready(sync.poll(t, 0)))
     feed(sync, T0 + 1500 * MS, T=pose())  # 0.5 s ahead: within max_future_s
     ready(sync.poll(T0 + 1000 * MS, 0))
+
+
+def test_image_that_overtakes_its_clock_waits_for_it():
+    """Sim time: a bag played after another jumps /clock forward; its first image may arrive (or
+    be polled) before the /clock that covers it. It waits up to pose_wait_s and is mapped."""
+    sync = make(max_future_s=1.0, pose_wait_s=0.5)
+    feed(sync, T0, T=pose(0))
+    sync.mapped(ready(sync.poll(T0, 0)))
+    jump = T0 + 96 * S  # the next bag's first frame; the clock still reads the last bag's end
+    feed(sync, jump, T=pose(1), steady=S)
+    assert kinds(sync.poll(T0 + 4 * S, S)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert ready(sync.poll(jump, S + 30 * MS)).stamp_ns == jump  # its /clock arrived
 
 
 def test_over_rate_is_a_skip_not_a_drop():
@@ -392,6 +406,30 @@ def test_aligned_depth_takes_the_old_path_and_the_modes_off_and_require_aligned(
     assert not ready(sync.poll(T0 + S, 0)).needs_registration
     with pytest.raises(InputError, match="depth_registration"):
         FrameSyncConfig(depth_registration="maybe")
+
+
+def test_depth_of_a_per_image_stream_waits_for_its_own_camera_info_of_the_same_size():
+    """After a bag of another camera, the newest depth camera_info can have this depth's size and
+    other intrinsics: a depth of a per-image stream waits for its own (as a colour image does),
+    and takes the newest only after pose_wait_s or when the stream is latched."""
+    sync = FrameSync(FrameSyncConfig(policy="all"), interpolate=interpolate_pose, depth_transform=lambda *_: T_COLOR_DEPTH)
+    for i in range(4):  # one depth camera_info per depth image
+        feed_own_depth(sync, T0 + i * S)
+        sync.mapped(ready(sync.poll(T0 + i * S, 0)))
+    other_K = K_DEPTH * np.array([[1.2], [1.2], [1.0]])  # another camera's, same 64x48
+    t = T0 + 100 * S
+    feed_own_depth(sync, t, depth_info=False)
+    assert kinds(sync.poll(t, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    sync.add_depth_camera_info(t, other_K, (48, 64))  # its own arrives
+    assert np.array_equal(ready(sync.poll(t, 10 * MS)).depth_K, other_K)
+    feed_own_depth(sync, t + S, depth_info=False)  # its own never comes: the newest, after the wait
+    assert kinds(sync.poll(t + S, 0)) == [(Kind.RETRY, Reason.RETRIED)]
+    assert np.array_equal(ready(sync.poll(t + S, 600 * MS)).depth_K, other_K)
+    latched = FrameSync(FrameSyncConfig(policy="all"), interpolate=interpolate_pose, depth_transform=lambda *_: T_COLOR_DEPTH)
+    latched.add_depth_camera_info(T0 - 10 * S, K_DEPTH, (48, 64))  # once, long before
+    for i in range(5):  # no depth of a latched stream waits
+        feed_own_depth(latched, T0 + i * S, depth_info=False)
+        latched.mapped(ready(latched.poll(T0 + i * S, 0)))
 
 
 def test_registered_frame_depth_lands_in_the_colour_view():

@@ -116,11 +116,13 @@ def test_node_registers_own_frame_depth_drops_without_tf_and_maps_scannet_native
             def play(name, expect_frames, topics=None):
                 n0 = len(clouds)
                 player = BagPlayer(root / f"bag_{name}", node=node, remap=REMAP, rate=0.5, publish_clock=True, services=False, topics=topics)
-                player.wait_for_subscribers(timeout_s=30, topics=[REMAP[t] for t in (topics or REMAP) if t in REMAP])
+                # the player's new /clock publisher too: each bag jumps the sim clock forward, and an image that overtakes it waits
+                assert player.wait_for_subscribers(timeout_s=30, topics=[REMAP[t] for t in (topics or REMAP) if t in REMAP] + ["/clock"])
                 time.sleep(0.5)
                 player.play()
                 wait_for(lambda: len(clouds) >= n0 + max(expect_frames, 1), 60 if expect_frames else 8, proc, f"occupancy of {name}")
                 time.sleep(3.0)  # diagnostics of the last frames
+                assert len(clouds) == n0 + expect_frames, (name, sorted((s - S) / 1e9 for s in clouds), diag, log_path.read_text()[-4000:])
 
             play("no_info", N, topics=[t for t in REMAP if t != "/camera/depth/camera_info"])  # aligned depth, no camera_info
             assert len(clouds) == N and int(diag.get("depth_without_camera_info", 0)) == N, diag

@@ -16,7 +16,9 @@ Two clocks, both passed in by the caller:
 
 Outcomes, in the order they are checked for each pending image:
 
-1. ``dropped_future``: stamped more than ``max_future_s`` after ``now``.
+1. ``dropped_future``: stamped more than ``max_future_s`` after ``now``, still so after waiting
+   ``pose_wait_s`` (with sim time an image can overtake its ``/clock``: separate topics, and the
+   first frame of a bag played after another jumps the clock forward).
 2. ``dropped_stale``: older than ``now`` by more than ``stale_after_s``.
 3. ``skipped_rate``: within ``1 / max_rate_hz`` of the last mapped frame (policy, not a loss).
 4. camera_info (nearest within ``sync_slop_s``, else the newest) missing -> wait, then
@@ -25,6 +27,8 @@ Outcomes, in the order they are checked for each pending image:
    ``sync_slop_s``), an image whose own camera_info has not arrived yet waits for it (up to
    ``pose_wait_s``) instead of taking the newest: image and camera_info are separate DDS topics,
    their order of arrival is not guaranteed, and the newest may describe another size.
+   The same holds for the depth image's own camera_info (of another camera, after a bag of
+   another robot: the newest can have the same size and other intrinsics).
 5. depth (when needed) within ``sync_slop_s`` missing -> wait, then ``dropped_no_depth``. Then
    its geometry (``depth_registration``, see :class:`FrameSyncConfig`): depth in the colour
    image's frame whose camera_info (``add_depth_camera_info``) is the colour K scaled to its size,
@@ -262,6 +266,34 @@ class _Pending:
     frame_id: str = ""
 
 
+class _InfoCadence:
+    """Whether a camera_info stream comes once per image: the last images' stamps -> whether a
+    camera_info within ``sync_slop_s`` was seen for each (at the image's arrival or later)."""
+
+    def __init__(self) -> None:
+        self._seen: collections.OrderedDict[int, bool] = collections.OrderedDict()
+
+    def message(self, stamp_ns: int, has_info: bool) -> None:
+        """An image (or depth image) arrived; ``has_info``: a camera_info within slop is buffered."""
+        self._seen[stamp_ns] = has_info
+        self._seen.move_to_end(stamp_ns)
+        while len(self._seen) > _INFO_HISTORY:
+            self._seen.popitem(last=False)
+
+    def info(self, stamp_ns: int, slop_ns: int) -> None:
+        """A camera_info arrived: the images within ``slop_ns`` of it have theirs."""
+        for image_stamp in self._seen:
+            if abs(image_stamp - stamp_ns) <= slop_ns:
+                self._seen[image_stamp] = True
+
+    def per_message(self, stamp_ns: int) -> bool:
+        """At least 3 of the other recent images, and at least half of them, got a camera_info
+        within slop. A latched or sparse camera_info (or none matched yet) is not per image:
+        then an image takes the newest at once."""
+        others = [seen for s, seen in self._seen.items() if s != stamp_ns]
+        return len(others) >= 3 and 2 * sum(others) >= len(others)
+
+
 @dataclass
 class _Info:
     stamp_ns: int
@@ -330,10 +362,9 @@ class FrameSync:
         self._depths: BoundedQueue[_Depth] = BoundedQueue(config.side_buffer, config.max_buffer_bytes)
         self._infos: collections.deque[_Info] = collections.deque(maxlen=config.side_buffer)
         self._depth_infos: collections.deque[_DepthInfo] = collections.deque(maxlen=config.side_buffer)
-        # the last images' stamps -> whether a camera_info within sync_slop_s has been seen for
-        # each (at arrival or later): tells a per-image camera_info stream from a latched /
-        # sparse one (see _infos_per_image)
-        self._info_seen: collections.OrderedDict[int, bool] = collections.OrderedDict()
+        # per-image camera_info streams (colour, depth) told from latched / sparse ones
+        self._info_cadence = _InfoCadence()
+        self._depth_info_cadence = _InfoCadence()
         self.poses = PoseBuffer(_ns(config.pose_buffer_s), _ns(config.pose_tolerance_s), interpolate=interpolate)
         self._last: _Mapped | None = None
         self.max_queue_seen = 0
@@ -363,10 +394,7 @@ class FrameSync:
         out = []
         with self._lock:
             item = _Pending(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), int(steady_ns), nbytes=int(nbytes), frame_id=str(frame_id))
-            self._info_seen[item.stamp_ns] = self._nearest(self._infos, item.stamp_ns) is not None
-            self._info_seen.move_to_end(item.stamp_ns)
-            while len(self._info_seen) > _INFO_HISTORY:
-                self._info_seen.popitem(last=False)
+            self._info_cadence.message(item.stamp_ns, self._nearest(self._infos, item.stamp_ns) is not None)
             for old in self._images.append(item, item.nbytes):
                 out.append(self._evict(old, int(steady_ns)))
             self.max_queue_seen = max(self.max_queue_seen, len(self._images))
@@ -398,12 +426,14 @@ class FrameSync:
         ``frame_id`` = its optical frame, '' = the colour image's)."""
         with self._lock:
             self._depths.append(_Depth(int(stamp_ns), payload, (int(hw[0]), int(hw[1])), str(frame_id)), int(nbytes))
+            self._depth_info_cadence.message(int(stamp_ns), self._nearest(self._depth_infos, int(stamp_ns)) is not None)
 
     def add_depth_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int], dist: np.ndarray | None = None) -> None:
         """Buffer the depth image's own camera_info: ``K [3, 3]``, ``(H, W)``, plumb_bob ``dist``."""
         with self._lock:
             d = None if dist is None or not np.any(np.asarray(dist)) else np.asarray(dist, dtype=np.float64)
             self._depth_infos.append(_DepthInfo(int(stamp_ns), np.asarray(K, dtype=np.float64), (int(hw[0]), int(hw[1])), d))
+            self._depth_info_cadence.info(int(stamp_ns), _ns(self.config.sync_slop_s))
 
     @property
     def has_depth_camera_info(self) -> bool:
@@ -418,17 +448,7 @@ class FrameSync:
     def add_camera_info(self, stamp_ns: int, K: np.ndarray, hw: tuple[int, int]) -> None:
         with self._lock:
             self._infos.append(_Info(int(stamp_ns), np.asarray(K), (int(hw[0]), int(hw[1]))))
-            slop = _ns(self.config.sync_slop_s)
-            for image_stamp in self._info_seen:
-                if abs(image_stamp - int(stamp_ns)) <= slop:
-                    self._info_seen[image_stamp] = True
-
-    def _infos_per_image(self, stamp_ns: int) -> bool:
-        """Whether camera_info comes once per image: at least 3 of the other recent images, and
-        at least half of them, got one within ``sync_slop_s``. A latched or sparse camera_info
-        (or none matched yet) is not: then an image takes the newest at once."""
-        others = [seen for s, seen in self._info_seen.items() if s != stamp_ns]
-        return len(others) >= 3 and 2 * sum(others) >= len(others)
+            self._info_cadence.info(int(stamp_ns), _ns(self.config.sync_slop_s))
 
     def add_pose(self, stamp_ns: int, T_world_cam: np.ndarray) -> bool:
         """Buffer a pose; a stamp more than ``time_jump_back_s`` before the newest clears the
@@ -520,8 +540,13 @@ class FrameSync:
         timed_out = final or steady_ns - item.first_try_steady_ns >= _ns(cfg.pose_wait_s)
         if now_ns is not None and now_ns > 0:
             if stamp - now_ns > _ns(cfg.max_future_s):
+                if not timed_out:  # sim time: this image may have overtaken its /clock (a bag after a clock jump)
+                    return self._retry(item)
                 return Decision(
-                    Kind.DROP, stamp, Reason.FUTURE, f"image stamped {(stamp - now_ns) / 1e9:.3g} s after the node's clock (max_future_s={cfg.max_future_s})"
+                    Kind.DROP,
+                    stamp,
+                    Reason.FUTURE,
+                    f"image stamped {(stamp - now_ns) / 1e9:.3g} s after the node's clock (max_future_s={cfg.max_future_s}; after waiting pose_wait_s={cfg.pose_wait_s})",
                 )
             if now_ns - stamp > _ns(cfg.stale_after_s):
                 return Decision(
@@ -535,7 +560,7 @@ class FrameSync:
             return Decision(Kind.SKIP, stamp, Reason.RATE, f"max_rate_hz={cfg.max_rate_hz}")
         missing: tuple[Reason, str] | None = None
         info = self._nearest(self._infos, stamp)
-        if info is None and self._infos and (timed_out or not self._infos_per_image(stamp)):
+        if info is None and self._infos and (timed_out or not self._info_cadence.per_message(stamp)):
             info = self._infos[-1]
         depth = None
         registration: tuple[np.ndarray, _DepthInfo] | None = None
@@ -584,9 +609,7 @@ class FrameSync:
         if missing is not None:
             if timed_out:
                 return Decision(Kind.DROP, stamp, missing[0], missing[1])
-            first = not item.retried
-            item.retried = True
-            return Decision(Kind.RETRY, stamp, Reason.RETRIED if first else None)
+            return self._retry(item)
         jump = last is not None and stamp < last.stamp_ns - _ns(cfg.time_jump_back_s)
         if not jump and last is not None and (cfg.keyframe_min_translation_m > 0 or cfg.keyframe_min_rotation_deg > 0):
             moved = float(np.linalg.norm(T[:3, 3] - last.T_world_cam[:3, 3]))
@@ -606,6 +629,13 @@ class FrameSync:
             frame.T_color_depth, frame.depth_K, frame.depth_dist = registration[0], registration[1].K, registration[1].dist
         return Decision(Kind.READY, stamp, Reason.TIME_JUMP if jump else None, "time went backwards (a looped bag?): the map is reset" if jump else "", frame)
 
+    @staticmethod
+    def _retry(item: _Pending) -> Decision:
+        """Try ``item`` again at the next poll (counted once as ``retried``)."""
+        first = not item.retried
+        item.retried = True
+        return Decision(Kind.RETRY, item.stamp_ns, Reason.RETRIED if first else None)
+
     def _depth_geometry(self, item: _Pending, info: _Info, depth: _Depth, timed_out: bool):
         """How the frame's depth relates to its colour image (step 5 of the module doc): None
         (aligned: used as it is), ``(T_color_depth, depth camera_info)`` (register it), a drop
@@ -621,6 +651,8 @@ class FrameSync:
         same_frame = not d_frame or not c_frame or d_frame == c_frame
         dinfo = self._nearest(self._depth_infos, depth.stamp_ns)
         if dinfo is None and self._depth_infos:
+            if not timed_out and self._depth_info_cadence.per_message(depth.stamp_ns):  # its own may still be in flight
+                return (Reason.SIZE_MISMATCH, f"depth at {depth.stamp_ns} has no camera_info within sync_slop_s={cfg.sync_slop_s} yet; its stream has one per image")
             dinfo = self._depth_infos[-1]
             if dinfo.hw != depth.hw and not timed_out:  # this depth's own camera_info may still be in flight
                 return (Reason.SIZE_MISMATCH, f"depth is {depth.hw[1]}x{depth.hw[0]} but its newest camera_info says {dinfo.hw[1]}x{dinfo.hw[0]}")
