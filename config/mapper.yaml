@@ -32,11 +32,11 @@ mapper:
     keyframe_min_rotation_deg: 0.0
     # drop an image whose stamp is older than the node's clock (sim or wall time) by more than this  (range [0.001, 86400])
     stale_after_s: 2.0
-    # drop an image whose stamp is ahead of the node's clock by more than this (dropped_future)  (range [0, 86400])
+    # drop an image whose stamp is ahead of the node's clock by more than this, after waiting pose_wait_s for the clock (dropped_future)  (range [0, 86400])
     max_future_s: 1.0
     # max distance to a pose (or half the gap between bracketing poses) for a lookup  (range [0.0001, 60])
     pose_tolerance_s: 0.1
-    # how long an image waits for its pose / depth / camera_info before it is dropped  (range [0.001, 60])
+    # how long an image waits for its pose / depth / camera_info (or, ahead of it, the clock) before it is dropped  (range [0.001, 60])
     pose_wait_s: 0.5
     # how much pose history is kept  (range [0.1, 3600])
     pose_buffer_s: 10.0
