@@ -76,6 +76,13 @@ class ImageEncoderConfig:
     """Learning-rate multiplier of the backbone (paper: 0.1; the neck uses the base lr)."""
     normalize_imagenet: bool = True
     """Standardise RGB with the ImageNet mean / std before the backbone."""
+    geometric_channels: bool = False
+    """Issue 24, not in the paper: feed the backbone, beside RGB, per-pixel geometry from the
+    depth image and the pose (:func:`~tgsformer_core.models.geometric_input.geometric_image`:
+    valid, depth, height above the floor, height below the camera, the normal's up component),
+    so its convolutions can read shape where colour says nothing of the class. ``simple_cnn``
+    with sensor depth only; the floor is ``lifter.floor_z_m``. Off in every preset; a checkpoint
+    without it gains zero stem weights for the new channels (outputs unchanged until trained)."""
 
     def __post_init__(self) -> None:
         o = "ImageEncoderConfig"
@@ -84,6 +91,10 @@ class ImageEncoderConfig:
             _positive(o, n, getattr(self, n), allow_zero=n == "lr_mult")
         _positive(o, "drop_connect_rate", self.drop_connect_rate, allow_zero=True)
         self.cnn_channels = _int_tuple(o, "cnn_channels", self.cnn_channels, 5)
+        if not isinstance(self.geometric_channels, bool):
+            raise ConfigError(f"{o}.geometric_channels: expected a bool, got {self.geometric_channels!r}")
+        if self.geometric_channels and self.backbone != "simple_cnn":
+            raise ConfigError(f"{o}.geometric_channels: needs backbone 'simple_cnn' (a pretrained EfficientNet stem takes RGB only), got {self.backbone!r}")
         if self.pretrained_path is not None and not str(self.pretrained_path).endswith(".safetensors"):
             raise ConfigError(f"{o}.pretrained_path: expected a local *.safetensors path or None, got {self.pretrained_path!r}")
 
@@ -414,6 +425,8 @@ class TGSFormerConfig:
         for name, cls in _SECTIONS.items():
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{o}.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.image_encoder.geometric_channels and self.depth_prior.source != "sensor":
+            raise ConfigError(f"ImageEncoderConfig.geometric_channels: needs depth_prior.source 'sensor' (the geometry comes from the depth image), got {self.depth_prior.source!r}")
         H, W = self.image_hw
         gh, gw = self.lifter.grid_hw
         if H % gh or W % gw:
@@ -428,6 +441,12 @@ class TGSFormerConfig:
     def uses_dte(self) -> bool:
         """True when the network has a DTE (not for 'tgsformer_c' nor ``temporal.mode='none'``)."""
         return self.temporal.mode != "none" and self.variant != "tgsformer_c"
+
+    @property
+    def uses_floor(self) -> bool:
+        """True when the network reads ``lifter.floor_z_m`` (the lifter's geometric input or the
+        image encoder's geometric channels)."""
+        return self.lifter.geometric_input or self.image_encoder.geometric_channels
 
     @property
     def uses_cavf(self) -> bool:

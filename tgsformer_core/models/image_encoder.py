@@ -9,7 +9,9 @@ channels at 4 scales). Two backbones:
   ``EfficientNetConfig`` (B7: width 2.0, depth 3.1); only its stem and MBConv blocks are kept
   (the 1x1 "top" conv and the pooler are unused by a features-only encoder). Weights from a
   local ``*.safetensors`` only.
-- ``simple_cnn``: conv-BN-ReLU pairs, for CPU latency (tiny preset).
+- ``simple_cnn``: conv-BN-ReLU pairs, for CPU latency (tiny preset). With
+  ``geometric_channels`` its stem also takes the per-pixel geometry of the depth image
+  (:func:`~tgsformer_core.models.geometric_input.geometric_image`), concatenated after RGB.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from torch import Tensor, nn
 
 from tgsformer_core.errors import InputError
 from tgsformer_core.models.config import ImageEncoderConfig
+from tgsformer_core.models.geometric_input import GEOMETRIC_IMAGE_CHANNELS
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -38,10 +41,12 @@ def _cbr(cin: int, cout: int, stride: int) -> nn.Sequential:
 class SimpleCNNBackbone(nn.Module):
     """Stem (stride 2) and 4 stages of two conv-BN-ReLU (the first strided): strides 4..32."""
 
-    def __init__(self, channels: tuple[int, ...]) -> None:
+    def __init__(self, channels: tuple[int, ...], extra_in: int = 0) -> None:
         super().__init__()
         c0, *cs = channels
-        self.stem = _cbr(3, c0, 2)
+        self.stem = _cbr(3 + extra_in, c0, 2)
+        if extra_in:  # the extra channels start without effect: a widened checkpoint keeps its outputs
+            nn.init.zeros_(self.stem[0].weight[:, 3:])
         stages, cin = [], c0
         for c in cs:
             stages.append(nn.Sequential(_cbr(cin, c, 2), _cbr(c, c, 1)))
@@ -49,7 +54,7 @@ class SimpleCNNBackbone(nn.Module):
         self.stages = nn.ModuleList(stages)
         self.out_channels = tuple(cs)
 
-    def forward(self, x: Tensor) -> list[Tensor]:  # x: [B, 3, H, W] normalised
+    def forward(self, x: Tensor) -> list[Tensor]:  # x: [B, 3 + extra_in, H, W] normalised RGB (+ geometry)
         h = self.stem(x)
         outs = []
         for s in self.stages:
@@ -153,13 +158,23 @@ class ImageEncoder(nn.Module):
         if cfg.backbone == "efficientnet":
             self.backbone: nn.Module = EfficientNetBackbone(cfg)
         else:
-            self.backbone = SimpleCNNBackbone(cfg.cnn_channels)
+            self.backbone = SimpleCNNBackbone(cfg.cnn_channels, GEOMETRIC_IMAGE_CHANNELS if cfg.geometric_channels else 0)
         self.neck = FPNNeck(self.backbone.out_channels, embed_dim)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, image: Tensor) -> list[Tensor]:  # image: [B, 3, H, W] RGB in [0, 1]
+    def forward(self, image: Tensor, geometry: Tensor | None = None) -> list[Tensor]:
+        """``image: [B, 3, H, W]`` RGB in [0, 1]; ``geometry: [B, GEOMETRIC_IMAGE_CHANNELS, H, W]``
+        (:func:`~tgsformer_core.models.geometric_input.geometric_image`), required with
+        ``geometric_channels`` and refused without."""
         if image.dim() != 4 or image.shape[1] != 3:
             raise InputError(f"image: expected [B, 3, H, W], got {list(image.shape)}")
         x = (image - self.mean) / self.std if self.cfg.normalize_imagenet else image
+        if self.cfg.geometric_channels:
+            want = (image.shape[0], GEOMETRIC_IMAGE_CHANNELS, *image.shape[2:])
+            if geometry is None or tuple(geometry.shape) != want:
+                raise InputError(f"geometry: expected {list(want)} (image_encoder.geometric_channels), got {None if geometry is None else list(geometry.shape)}")
+            x = torch.cat([x, geometry.to(x.dtype)], 1)
+        elif geometry is not None:
+            raise InputError("geometry: given, but image_encoder.geometric_channels is off")
         return self.neck(self.backbone(x))

@@ -30,6 +30,7 @@ from tgsformer_core.mapping.frame import Frame
 from tgsformer_core.models.config import TGSFormerConfig
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
+from tgsformer_core.models.geometric_input import geometric_image
 from tgsformer_core.models.image_encoder import ImageEncoder
 from tgsformer_core.models.lifter import GaussianLifter, valid_depth_pixels
 from tgsformer_core.models.temporal import DualTemporalEncoder
@@ -155,12 +156,17 @@ class TGSFormer(nn.Module):
         """Image features, lifted Gaussians (per item) and the depth prior."""
         p = next(self.parameters())
         image = frame.image.to(p.device, p.dtype)
-        feats = self.image_encoder(image)
-        timer.lap("encoder")
+        K, T = frame.K.to(p.device, p.dtype), frame.T_world_cam.to(p.device, p.dtype)
         depth = None if frame.depth is None else frame.depth.to(p.device, p.dtype)
         depth_m, F_d = self.depth_prior(image, depth)
         timer.lap("depth")
-        lifted = self.lifter(depth_m, F_d.to(p.dtype), frame.K.to(p.device, p.dtype), frame.T_world_cam.to(p.device, p.dtype))
+        geometry = None
+        if self.cfg.image_encoder.geometric_channels:
+            c = self.cfg.lifter
+            geometry = geometric_image(depth_m, K, T, c.min_depth_m, c.max_depth_m, c.floor_z_m)
+        feats = self.image_encoder(image, geometry)
+        timer.lap("encoder")
+        lifted = self.lifter(depth_m, F_d.to(p.dtype), K, T)
         timer.lap("lifter")
         return feats, lifted, depth_m
 

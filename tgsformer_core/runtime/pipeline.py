@@ -162,7 +162,8 @@ class MappingPipeline:
     @property
     def floor_z_m(self) -> float:
         """World z of the floor the lifter uses now, the height reference of a model with
-        ``lifter.geometric_input``: the estimate (:meth:`configure_floor_estimation`) once there
+        ``lifter.geometric_input`` or ``image_encoder.geometric_channels``: the estimate
+        (:meth:`configure_floor_estimation`) once there
         is one, else the configured value."""
         return self.cfg.lifter.floor_z_m
 
@@ -183,10 +184,11 @@ class MappingPipeline:
     def configure_floor_estimation(self, enabled: bool) -> None:
         """Estimate the floor from the frames' depth (:class:`~tgsformer_core.geometry.floor.FloorEstimator`)
         and use the estimate instead of the configured ``floor_z_m`` once there is one. Only a
-        model with ``lifter.geometric_input`` reads the floor; for any other this is a no-op."""
+        model with ``lifter.geometric_input`` or ``image_encoder.geometric_channels`` reads the floor;
+        for any other this is a no-op."""
         from tgsformer_core.geometry.floor import FloorEstimator
 
-        if enabled and self.cfg.lifter.geometric_input and self.needs_depth:
+        if enabled and self.cfg.uses_floor and self.needs_depth:
             if self.floor_estimator is None:
                 self.floor_estimator = FloorEstimator(self.cfg.lifter.min_depth_m, self.cfg.lifter.max_depth_m)
         else:
