@@ -1,6 +1,7 @@
 """The image encoder's geometric channels (issue 24, ``image_encoder.geometric_channels``): the
 dense per-pixel geometry against the per-sample reference and on an analytic room; a checkpoint
-that gains the channels keeps its outputs, then its stem learns them; what the config refuses."""
+that gains the geometry stem keeps its outputs, then the stem learns at its own lr; what the
+config refuses."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from torch.testing import assert_close
 
 from tgsformer_core.errors import ConfigError, InputError
 from tgsformer_core.models import TGSFormer
-from tgsformer_core.models.checkpoint import STEM_WEIGHT, rebuild_with_config
+from tgsformer_core.models.checkpoint import rebuild_with_config
 from tgsformer_core.models.config import apply_overrides
 from tgsformer_core.models.geometric_input import GEOMETRIC_IMAGE_CHANNELS, IMAGE_DEPTH_SCALE_M, geometric_features, geometric_image
 
@@ -64,10 +65,10 @@ def test_widened_checkpoint_keeps_outputs_then_the_stem_learns_the_geometry():
     base = TGSFormer(small_tiny_config(**{"lifter.geometric_input": True})).eval()
     torch.manual_seed(1)
     wide = rebuild_with_config(base, apply_overrides(base.cfg, ON), "cpu")
-    stem_old, stem_new = base.state_dict()[STEM_WEIGHT], wide.state_dict()[STEM_WEIGHT]
-    assert stem_new.shape[1] == 3 + GEOMETRIC_IMAGE_CHANNELS
-    assert_close(stem_new[:, :3], stem_old, atol=0, rtol=0)
-    assert stem_new[:, 3:].abs().max() == 0
+    stem = "image_encoder.backbone.stem.0.weight"
+    assert_close(wide.state_dict()[stem], base.state_dict()[stem], atol=0, rtol=0)
+    geo_stem = wide.image_encoder.backbone.geometry_stem.weight
+    assert geo_stem.shape[1] == GEOMETRIC_IMAGE_CHANNELS and geo_stem.abs().max() == 0
     frame = random_frame(base.cfg, B=2)
     with torch.no_grad():
         a, b = base.forward_mono(frame), wide.forward_mono(frame)
@@ -75,18 +76,22 @@ def test_widened_checkpoint_keeps_outputs_then_the_stem_learns_the_geometry():
         for k in sa:
             assert_close(sa[k].sem_logits, sb[k].sem_logits, atol=0, rtol=0)
     wide.train()
-    opt = torch.optim.SGD([wide.image_encoder.backbone.stem[0].weight], lr=1.0)
+    opt = torch.optim.SGD([geo_stem], lr=1.0)
     opt.zero_grad()
     out = wide.forward_mono(frame)
     sum(gs.sem_logits.square().mean() for gs in out.stages[0].values()).backward()
-    assert wide.image_encoder.backbone.stem[0].weight.grad[:, 3:].abs().sum() > 0
+    assert geo_stem.grad.abs().sum() > 0
     opt.step()
     with torch.no_grad():
         moved = wide.eval().forward_mono(frame)
     assert not torch.equal(moved.stages[0]["gse1"].sem_logits, a.stages[0]["gse1"].sem_logits)
-    # a stem the config cannot widen is refused, not silently truncated
-    with pytest.raises(InputError, match="stem"):
+    # a trained geometry stem is not silently dropped
+    with pytest.raises(InputError, match="geometry_stem"):
         rebuild_with_config(wide, apply_overrides(wide.cfg, {"image_encoder.geometric_channels": False}), "cpu")
+    # its own lr: geometry_lr_mult on top of the backbone's
+    groups = {g["name"]: g["lr"] for g in wide.param_groups(1e-3, 0.01, backbone_lr_mult=0.5, geometry_lr_mult=10.0)}
+    assert groups["geometry"] == pytest.approx(5e-3) and groups["backbone"] == pytest.approx(5e-4) and groups["rest"] == pytest.approx(1e-3)
+    assert "geometry" not in {g["name"] for g in base.param_groups(1e-3, 0.01)}
 
 
 def test_config_and_encoder_refuse_what_has_no_geometry():

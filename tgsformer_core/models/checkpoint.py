@@ -116,34 +116,18 @@ def shipped_checkpoint(preset: str = "tiny") -> Path:
     return p
 
 
-STEM_WEIGHT = "image_encoder.backbone.stem.0.weight"
-"""First convolution of the ``simple_cnn`` backbone: ``[C, 3, 3, 3]``, or ``[C, 3 + 5, 3, 3]``
-with ``image_encoder.geometric_channels``."""
-
-
 def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.device | str):
     """A model built from ``cfg`` carrying ``model``'s weights. A variant without some module
     (TGSFormer-C has no DTE) drops those weights; a config that adds the lifter's zero-initialised
-    geometric branch (``lifter.geometric_input``) keeps its fresh weights; one that adds the image
-    encoder's geometric channels (``image_encoder.geometric_channels``) keeps the RGB part of the
-    stem and zeros for the new channels; any other mismatch is an error."""
+    geometric branch (``lifter.geometric_input``) or the image encoder's zero-initialised
+    geometry stem (``image_encoder.geometric_channels``) keeps those fresh weights; any other
+    mismatch is an error."""
     from tgsformer_core.models.tgsformer import TGSFormer
 
     new = TGSFormer(cfg).to(device)
-    state = dict(model.state_dict())
-    old_stem = state.get(STEM_WEIGHT)
-    new_stem = new.state_dict().get(STEM_WEIGHT)
-    if old_stem is not None and new_stem is not None and old_stem.shape != new_stem.shape:
-        c_old = old_stem.shape[1]
-        if cfg.image_encoder.geometric_channels and c_old == 3 and old_stem.shape[:1] + old_stem.shape[2:] == new_stem.shape[:1] + new_stem.shape[2:]:
-            widened = torch.zeros_like(new_stem)
-            widened[:, :3] = old_stem
-            state[STEM_WEIGHT] = widened
-        else:
-            raise InputError(f"variant config does not fit the checkpoint: {STEM_WEIGHT} is {list(old_stem.shape)}, the config needs {list(new_stem.shape)}")
-    missing, unexpected = new.load_state_dict(state, strict=False)
+    missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
     bad = [k for k in unexpected if not k.startswith("dte.")]
-    missing = [k for k in missing if not k.startswith("lifter.geometric.")]
+    missing = [k for k in missing if not k.startswith(("lifter.geometric.", "image_encoder.backbone.geometry_stem."))]
     if missing or bad:
         raise InputError(f"variant config does not fit the checkpoint: missing {missing[:5]}, unexpected {bad[:5]}")
     return new.eval()

@@ -82,7 +82,8 @@ class ImageEncoderConfig:
     valid, depth, height above the floor, height below the camera, the normal's up component),
     so its convolutions can read shape where colour says nothing of the class. ``simple_cnn``
     with sensor depth only; the floor is ``lifter.floor_z_m``. Off in every preset; a checkpoint
-    without it gains zero stem weights for the new channels (outputs unchanged until trained)."""
+    without it gains a zero-initialised geometry stem (outputs unchanged until trained), which
+    trains at ``lr x`` the trainer's ``geometry_lr_mult``."""
 
     def __post_init__(self) -> None:
         o = "ImageEncoderConfig"

@@ -10,8 +10,10 @@ channels at 4 scales). Two backbones:
   (the 1x1 "top" conv and the pooler are unused by a features-only encoder). Weights from a
   local ``*.safetensors`` only.
 - ``simple_cnn``: conv-BN-ReLU pairs, for CPU latency (tiny preset). With
-  ``geometric_channels`` its stem also takes the per-pixel geometry of the depth image
-  (:func:`~tgsformer_core.models.geometric_input.geometric_image`), concatenated after RGB.
+  ``geometric_channels`` its stem also reads the per-pixel geometry of the depth image
+  (:func:`~tgsformer_core.models.geometric_input.geometric_image`) through a second convolution
+  (``geometry_stem``, zero-initialised) added to the RGB one before the stem's BatchNorm: one
+  convolution over the concatenated channels, kept apart so that it can train at its own lr.
 """
 
 from __future__ import annotations
@@ -41,12 +43,14 @@ def _cbr(cin: int, cout: int, stride: int) -> nn.Sequential:
 class SimpleCNNBackbone(nn.Module):
     """Stem (stride 2) and 4 stages of two conv-BN-ReLU (the first strided): strides 4..32."""
 
-    def __init__(self, channels: tuple[int, ...], extra_in: int = 0) -> None:
+    def __init__(self, channels: tuple[int, ...], geometry_in: int = 0) -> None:
         super().__init__()
         c0, *cs = channels
-        self.stem = _cbr(3 + extra_in, c0, 2)
-        if extra_in:  # the extra channels start without effect: a widened checkpoint keeps its outputs
-            nn.init.zeros_(self.stem[0].weight[:, 3:])
+        self.stem = _cbr(3, c0, 2)
+        self.geometry_stem = None
+        if geometry_in:  # starts without effect: a checkpoint that gains it keeps its outputs
+            self.geometry_stem = nn.Conv2d(geometry_in, c0, 3, 2, 1, bias=False)
+            nn.init.zeros_(self.geometry_stem.weight)
         stages, cin = [], c0
         for c in cs:
             stages.append(nn.Sequential(_cbr(cin, c, 2), _cbr(c, c, 1)))
@@ -54,8 +58,13 @@ class SimpleCNNBackbone(nn.Module):
         self.stages = nn.ModuleList(stages)
         self.out_channels = tuple(cs)
 
-    def forward(self, x: Tensor) -> list[Tensor]:  # x: [B, 3 + extra_in, H, W] normalised RGB (+ geometry)
-        h = self.stem(x)
+    def forward(self, x: Tensor, geometry: Tensor | None = None) -> list[Tensor]:
+        """``x: [B, 3, H, W]`` normalised RGB; ``geometry: [B, geometry_in, H, W]`` with a ``geometry_stem``."""
+        conv, bn, relu = self.stem
+        h = conv(x)
+        if self.geometry_stem is not None:
+            h = h + self.geometry_stem(geometry)
+        h = relu(bn(h))
         outs = []
         for s in self.stages:
             h = s(h)
@@ -174,7 +183,7 @@ class ImageEncoder(nn.Module):
             want = (image.shape[0], GEOMETRIC_IMAGE_CHANNELS, *image.shape[2:])
             if geometry is None or tuple(geometry.shape) != want:
                 raise InputError(f"geometry: expected {list(want)} (image_encoder.geometric_channels), got {None if geometry is None else list(geometry.shape)}")
-            x = torch.cat([x, geometry.to(x.dtype)], 1)
-        elif geometry is not None:
+            return self.neck(self.backbone(x, geometry.to(x.dtype)))
+        if geometry is not None:
             raise InputError("geometry: given, but image_encoder.geometric_channels is off")
         return self.neck(self.backbone(x))

@@ -343,25 +343,33 @@ class TGSFormer(nn.Module):
                     child.eval()
         return self
 
-    def param_groups(self, base_lr: float, weight_decay: float, backbone_lr_mult: float | None = None, dte_lr_mult: float = 1.0) -> list[dict]:
+    def param_groups(
+        self, base_lr: float, weight_decay: float, backbone_lr_mult: float | None = None, dte_lr_mult: float = 1.0, geometry_lr_mult: float = 1.0
+    ) -> list[dict]:
         """AdamW parameter groups of the trainable parameters.
 
         Groups 'backbone' (lr ``base_lr * backbone_lr_mult``, default ``cfg.image_encoder.lr_mult``),
-        'dte' (``base_lr * dte_lr_mult``; the paper's stage 2 uses ``cfg.temporal.stage2_lr_mult``)
-        and 'rest' (``base_lr``), each split into a decayed part and a ``*_no_decay`` part (biases
-        and norm weights: every parameter with ``ndim <= 1``). Empty groups are left out.
+        'geometry' (the backbone's geometry stem, ``image_encoder.geometric_channels``: ``base_lr *
+        backbone_lr_mult * geometry_lr_mult``, so a stem that starts at zero can catch up with the
+        trained RGB one), 'dte' (``base_lr * dte_lr_mult``; the paper's stage 2 uses
+        ``cfg.temporal.stage2_lr_mult``) and 'rest' (``base_lr``), each split into a decayed part
+        and a ``*_no_decay`` part (biases and norm weights: every parameter with ``ndim <= 1``).
+        Empty groups are left out.
         """
         mult = self.cfg.image_encoder.lr_mult if backbone_lr_mult is None else backbone_lr_mult
-        lrs = {"backbone": base_lr * mult, "dte": base_lr * dte_lr_mult, "rest": base_lr}
+        lrs = {"backbone": base_lr * mult, "geometry": base_lr * mult * geometry_lr_mult, "dte": base_lr * dte_lr_mult, "rest": base_lr}
         buckets: dict[str, list] = {}
         for name, p in self.named_parameters():
             if not p.requires_grad:
                 continue
-            part = "backbone" if name.startswith("image_encoder.backbone.") else "dte" if name.startswith("dte.") else "rest"
+            if name.startswith("image_encoder.backbone.geometry_stem."):
+                part = "geometry"
+            else:
+                part = "backbone" if name.startswith("image_encoder.backbone.") else "dte" if name.startswith("dte.") else "rest"
             key = part + ("_no_decay" if p.ndim <= 1 else "")
             buckets.setdefault(key, []).append(p)
         groups = []
-        for part in ("backbone", "dte", "rest"):
+        for part in ("backbone", "geometry", "dte", "rest"):
             for suffix, wd in (("", weight_decay), ("_no_decay", 0.0)):
                 if part + suffix in buckets:
                     groups.append({"name": part + suffix, "params": buckets[part + suffix], "lr": lrs[part], "weight_decay": wd})

@@ -109,6 +109,10 @@ class TrainConfig:
     """Peak learning rate (paper: 8e-4 at global batch 8)."""
     backbone_lr_mult: float = 0.1
     """Learning-rate multiplier of the image backbone."""
+    geometry_lr_mult: float = 1.0
+    """Learning-rate multiplier of the backbone's geometry stem (``image_encoder.geometric_channels``),
+    on top of ``backbone_lr_mult``: a stem added at zero to a trained model trains faster with
+    more. No effect on a model without it."""
     stage2_lr_mult: float = 0.1
     """Stage 2: learning-rate multiplier of the DTE."""
     weight_decay: float = 0.01
@@ -544,7 +548,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     model, mcfg = build_model(cfg, device)
     model.set_stage(cfg.stage)
     base_lr = cfg.lr * (cfg.stage2_lr_mult if cfg.stage == 2 else 1.0)
-    groups = model.param_groups(base_lr, cfg.weight_decay, backbone_lr_mult=cfg.backbone_lr_mult)
+    groups = model.param_groups(base_lr, cfg.weight_decay, backbone_lr_mult=cfg.backbone_lr_mult, geometry_lr_mult=cfg.geometry_lr_mult)
     groups = [g for g in groups if any(p.requires_grad for p in g["params"])]
     for g in groups:
         g["params"] = [p for p in g["params"] if p.requires_grad]
@@ -778,6 +782,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads per process (0 = default)")
     p.add_argument("--backbone-lr-mult", type=float, default=d.backbone_lr_mult, help="0.1 for a pretrained backbone; 1.0 when it trains from scratch")
+    p.add_argument("--geometry-lr-mult", type=float, default=d.geometry_lr_mult, help="x backbone lr for the geometry stem (image_encoder.geometric_channels)")
     p.add_argument("--stage2-lr-mult", type=float, default=d.stage2_lr_mult, help="stage 2: lr multiplier of the DTE (paper: 0.1)")
     p.add_argument(
         "--class-weights",
