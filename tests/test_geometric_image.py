@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 import torch
 from _model_fixtures import random_frame, small_tiny_config
-from test_geometric_input import CAM_Z, I_BELOW, I_HEIGHT, I_NORMAL, H, K, W, _pose, _room_depth
+from test_geometric_input import CAM_Z, I_BELOW, I_HEIGHT, I_NORMAL, H, K, W, _pose, _room_depth, assert_same_predictions
 from torch.testing import assert_close
 
 from tgsformer_core.errors import ConfigError, InputError
@@ -70,11 +70,7 @@ def test_widened_checkpoint_keeps_outputs_then_the_stem_learns_the_geometry():
     geo_stem = wide.image_encoder.backbone.geometry_stem.weight
     assert geo_stem.shape[1] == GEOMETRIC_IMAGE_CHANNELS and geo_stem.abs().max() == 0
     frame = random_frame(base.cfg, B=2)
-    with torch.no_grad():
-        a, b = base.forward_mono(frame), wide.forward_mono(frame)
-    for sa, sb in zip(a.stages, b.stages):
-        for k in sa:
-            assert_close(sa[k].sem_logits, sb[k].sem_logits, atol=0, rtol=0)
+    a = assert_same_predictions(base, wide, frame)
     wide.train()
     opt = torch.optim.SGD([geo_stem], lr=1.0)
     opt.zero_grad()

@@ -50,6 +50,18 @@ def _features(depth_m: torch.Tensor, uv: list[tuple[int, int]]) -> torch.Tensor:
     return geometric_features(depth_m, uvt, d, K[None], _pose()[None], 0.1, 10.0)[0]
 
 
+def assert_same_predictions(base: TGSFormer, other: TGSFormer, frame):
+    """``other`` (``base`` with a zero-initialised branch) predicts exactly what ``base`` does on
+    ``frame``, every stage; returns ``base``'s output."""
+    with torch.no_grad():
+        a, b = base.forward_mono(frame), other.forward_mono(frame)
+    for sa, sb in zip(a.stages, b.stages):
+        for k in sa:
+            assert_close(sa[k].sem_logits, sb[k].sem_logits, atol=0, rtol=0)
+            assert_close(sa[k].means, sb[k].means, atol=0, rtol=0)
+    return a
+
+
 def test_floor_and_wall_heights_and_normals():
     depth = _room_depth()
     floor_px, wall_px = (60, 200), (250, 80)  # below the crease (row 180: v = 120 + 300 * 1.2 / 6) and above it
@@ -86,12 +98,7 @@ def test_zero_initialised_branch_keeps_the_outputs_then_learns():
     geo = rebuild_with_config(base, apply_overrides(base.cfg, {"lifter.geometric_input": True}), "cpu")
     assert geo.lifter.geometric is not None and base.lifter.geometric is None
     frame = random_frame(base.cfg, B=2)
-    with torch.no_grad():
-        a, b = base.forward_mono(frame), geo.forward_mono(frame)
-    for sa, sb in zip(a.stages, b.stages):
-        for k in sa:
-            assert_close(sa[k].sem_logits, sb[k].sem_logits, atol=0, rtol=0)
-            assert_close(sa[k].means, sb[k].means, atol=0, rtol=0)
+    a = assert_same_predictions(base, geo, frame)
     geo.train()
     opt = torch.optim.SGD(geo.lifter.geometric.parameters(), lr=0.1)
     for _ in range(2):  # the first step moves only the last layer (the first one's gradient is 0 through it)
