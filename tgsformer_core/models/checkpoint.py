@@ -122,12 +122,13 @@ def rebuild_with_config(model: nn.Module, cfg: TGSFormerConfig, device: torch.de
     geometric branch (``lifter.geometric_input``) or the image encoder's zero-initialised
     geometry stem (``image_encoder.geometric_channels``) keeps those fresh weights; any other
     mismatch is an error."""
+    from tgsformer_core.models.image_encoder import GEOMETRY_STEM_PREFIX
     from tgsformer_core.models.tgsformer import TGSFormer
 
     new = TGSFormer(cfg).to(device)
     missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
     bad = [k for k in unexpected if not k.startswith("dte.")]
-    missing = [k for k in missing if not k.startswith(("lifter.geometric.", "image_encoder.backbone.geometry_stem."))]
+    missing = [k for k in missing if not k.startswith(("lifter.geometric.", GEOMETRY_STEM_PREFIX))]
     if missing or bad:
         raise InputError(f"variant config does not fit the checkpoint: missing {missing[:5]}, unexpected {bad[:5]}")
     return new.eval()

@@ -146,8 +146,7 @@ def geometric_image(
     d = torch.where(valid, d, torch.zeros_like(d))  # [B, H, W]
     s = STEP_PX
     d_pad = F.pad(d[:, None], (s, s, s, s), mode="replicate")[:, 0]  # [B, H + 2s, W + 2s]
-    raw = F.pad(depth_m.to(dt), (s, s, s, s), mode="replicate")[:, 0]
-    nbr_ok_pad = torch.isfinite(raw) & (raw >= min_depth_m) & (raw <= max_depth_m)
+    valid_pad = F.pad(valid[:, None].to(dt), (s, s, s, s), mode="replicate")[:, 0] > 0
     u = torch.arange(-s, W + s, device=d.device, dtype=dt)
     v = torch.arange(-s, H + s, device=d.device, dtype=dt)
     fx, fy, cx, cy = (K[:, 0, 0, None, None], K[:, 1, 1, None, None], K[:, 0, 2, None, None], K[:, 1, 2, None, None])
@@ -162,7 +161,7 @@ def geometric_image(
     pts = {}
     for du, dv in ((s, 0), (-s, 0), (0, s), (0, -s)):
         dn = shifted(d_pad, du, dv)
-        ok &= shifted(nbr_ok_pad, du, dv) & ((dn - d).abs() <= EDGE_RATIO * d * s)
+        ok &= shifted(valid_pad, du, dv) & ((dn - d).abs() <= EDGE_RATIO * d * s)
         pts[du, dv] = shifted(p_pad, du, dv)
     p_cam = shifted(p_pad, 0, 0)
     # the cross product and its norm by components: over the channel dim of [B, 3, H, W] torch's

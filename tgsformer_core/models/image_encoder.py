@@ -32,6 +32,9 @@ from tgsformer_core.models.geometric_input import GEOMETRIC_IMAGE_CHANNELS
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
+GEOMETRY_STEM_PREFIX = "image_encoder.backbone.geometry_stem."
+"""State-dict prefix of the ``simple_cnn`` geometry stem (``geometric_channels``) in a TGSFormer."""
+
 FEATURE_STRIDES = (4, 8, 16, 32)
 """Strides of the 4 encoder levels relative to the input image."""
 

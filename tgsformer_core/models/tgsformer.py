@@ -31,7 +31,7 @@ from tgsformer_core.models.config import TGSFormerConfig
 from tgsformer_core.models.depth_prior import DepthPrior
 from tgsformer_core.models.encoder_block import CameraContext, GaussianEncoderBlock
 from tgsformer_core.models.geometric_input import geometric_image
-from tgsformer_core.models.image_encoder import ImageEncoder
+from tgsformer_core.models.image_encoder import GEOMETRY_STEM_PREFIX, ImageEncoder
 from tgsformer_core.models.lifter import GaussianLifter, valid_depth_pixels
 from tgsformer_core.models.temporal import DualTemporalEncoder
 
@@ -362,10 +362,12 @@ class TGSFormer(nn.Module):
         for name, p in self.named_parameters():
             if not p.requires_grad:
                 continue
-            if name.startswith("image_encoder.backbone.geometry_stem."):
+            if name.startswith(GEOMETRY_STEM_PREFIX):
                 part = "geometry"
+            elif name.startswith("image_encoder.backbone."):
+                part = "backbone"
             else:
-                part = "backbone" if name.startswith("image_encoder.backbone.") else "dte" if name.startswith("dte.") else "rest"
+                part = "dte" if name.startswith("dte.") else "rest"
             key = part + ("_no_decay" if p.ndim <= 1 else "")
             buckets.setdefault(key, []).append(p)
         groups = []

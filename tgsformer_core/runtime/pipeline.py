@@ -163,8 +163,7 @@ class MappingPipeline:
     def floor_z_m(self) -> float:
         """World z of the floor the lifter uses now, the height reference of a model with
         ``lifter.geometric_input`` or ``image_encoder.geometric_channels``: the estimate
-        (:meth:`configure_floor_estimation`) once there
-        is one, else the configured value."""
+        (:meth:`configure_floor_estimation`) once there is one, else the configured value."""
         return self.cfg.lifter.floor_z_m
 
     @floor_z_m.setter
