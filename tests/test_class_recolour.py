@@ -202,3 +202,57 @@ def test_class_recolour_breaks_the_link_between_a_class_and_its_palette():
         class_recolour(img, labels[:-1])
     with pytest.raises(InputError, match="image"):
         class_recolour(img[:2], labels)
+
+
+def test_a_blend_floor_takes_the_palettes_brightness_order_away():
+    """The near-black 'TV' beside the pale 'bed': with the default blend (0-0.8) the TV stays the
+    darker of the two on nearly every draw (which is how a model can still tell a TV by its darkness);
+    with the blend drawn from 0.8-1 the order is close to a coin toss."""
+    H, W = 16, 20
+    labels = torch.full((H, W), 9, dtype=torch.long)
+    labels[:, W // 2 :] = 6
+    img = torch.empty(3, H, W)
+    img[:, labels == 9] = torch.tensor([0.06, 0.06, 0.07]).view(3, 1)
+    img[:, labels == 6] = torch.tensor([0.85, 0.80, 0.70]).view(3, 1)
+
+    def tv_darker(cfg: ClassRecolourConfig) -> int:
+        n = 0
+        for s in range(400):
+            out = class_recolour(img, labels, torch.Generator().manual_seed(s), cfg)
+            n += int(out[:, labels == 9].mean() < out[:, labels == 6].mean())
+        return n
+
+    default, floor = tv_darker(ClassRecolourConfig(p_class=1.0)), tv_darker(ClassRecolourConfig(p_class=1.0, min_blend=0.8, max_blend=1.0))
+    assert default > 360 and 160 < floor < 290, (default, floor)  # measured: 396 and 241 of 400
+    full = class_recolour(img, labels, torch.Generator().manual_seed(0), ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0))
+    for c in (6, 9):  # blend 1: a flat region becomes one colour, the palette's gone
+        px = full[:, labels == c]
+        assert (px - px[:, :1]).abs().max() < 1e-6
+    with pytest.raises(InputError, match="min_blend"):
+        ClassRecolourConfig(min_blend=0.9, max_blend=0.8)
+
+
+def test_the_shade_offset_flattens_a_dark_regions_noise_and_keeps_a_bright_ones_texture():
+    """At blend 1 the region's texture survives only through its shading: without an offset a
+    near-black region's noise (luma 0.02-0.08) keeps its relative contrast (35 %), as bright as any
+    other colour now and so a speckle; with 0.1 it shrinks to about a third of that, while a bright
+    region's texture (luma 0.5-0.9) keeps most of its contrast."""
+    g = torch.Generator().manual_seed(5)
+    H, W = 16, 20
+    labels = torch.full((H, W), 9, dtype=torch.long)
+    labels[:, W // 2 :] = 6
+    img = torch.empty(3, H, W)
+    n = int((labels == 9).sum())
+    img[:, labels == 9] = (0.02 + 0.06 * torch.rand(n, generator=g)).expand(3, n)
+    img[:, labels == 6] = (0.5 + 0.4 * torch.rand(n, generator=g)).expand(3, n)
+
+    def rel_contrast(offset: float) -> dict[int, float]:
+        cfg = ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0, shade_offset=offset)
+        out = class_recolour(img, labels, torch.Generator().manual_seed(0), cfg).mean(0)
+        return {c: float(out[labels == c].std() / out[labels == c].mean()) for c in (6, 9)}
+
+    plain, offset = rel_contrast(0.0), rel_contrast(0.1)
+    source = {c: float(img[0, labels == c].std() / img[0, labels == c].mean()) for c in (6, 9)}
+    assert plain[9] == pytest.approx(source[9], rel=0.05) and plain[6] == pytest.approx(source[6], rel=0.05)
+    assert offset[9] < 0.45 * plain[9]  # measured: 0.34
+    assert offset[6] > 0.8 * plain[6]

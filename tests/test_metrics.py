@@ -29,6 +29,8 @@ def test_hand_computed_small_case():
     assert r["miou"] == pytest.approx((1 / 3 + 1 / 3 + 1) / 3)
     assert r["counts"]["n_voxels"] == 7
     assert r["counts"]["tp"] == [1, 1, 1, 1] and r["counts"]["fp"] == [1, 1, 1, 0] and r["counts"]["fn"] == [1, 1, 1, 0]
+    # rows: target, columns: prediction (idx 0, 5 | 1 | 2 | 3 | 4)
+    assert r["counts"]["confusion"] == [[1, 1, 0, 0], [0, 1, 1, 0], [1, 0, 1, 0], [0, 0, 0, 1]]
 
 
 def test_ignore_index_excluded_whatever_the_prediction():

@@ -87,6 +87,31 @@ def test_augment_batch_class_recolour_labels_pixels_from_the_batch_and_needs_its
         augment_batch({k: v for k, v in batch.items() if k != "voxel_origin"}, 0, 5, 0, class_recolour=True)
     assert TrainConfig().class_recolour is False  # off by default (not in the paper's recipe)
 
+    # its strength: p = 1 recolours the wall on every step; p = 0 on none, whatever the blend (the draws are
+    # still taken, so the photometric jitter after it is the same as with any other p)
+    from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour
+
+    always = ClassRecolourConfig(p_class=1.0, max_blend=1.0)
+    never, never_weak = ClassRecolourConfig(p_class=0.0), ClassRecolourConfig(p_class=0.0, max_blend=0.1)
+    labels = torch.full((12, 16), 3)
+    for s in range(5, 13):
+        never_img = augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=never)["image"]
+        assert not torch.equal(augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=always)["image"][0], never_img[0])
+        assert torch.equal(augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=never_weak)["image"], never_img)
+        g = torch.Generator().manual_seed(s)
+        assert torch.equal(class_recolour(batch["image"][0], labels, g, never), batch["image"][0])
+        assert not torch.equal(class_recolour(batch["image"][0], labels, g, always), batch["image"][0])
+    for bad in ({"p_class": 1.5}, {"max_blend": -0.1}, {"gain_log": -1.0}, {"min_blend": 0.9}, {"shade_offset": -0.1}):
+        with pytest.raises(InputError, match=next(iter(bad))):
+            ClassRecolourConfig(**bad)
+    from tgsformer_core.training.train import build_parser
+
+    flags = ["--class-recolour", "--class-recolour-p", "1", "--class-recolour-max-blend", "0.95", "--class-recolour-min-blend", "0.5", "--class-recolour-shade-offset", "0.1"]
+    args = build_parser().parse_args(["--data", "d", "--out", "o", *flags])
+    got = (args.class_recolour, args.class_recolour_p, args.class_recolour_max_blend, args.class_recolour_min_blend, args.class_recolour_shade_offset)
+    assert got == (True, 1.0, 0.95, 0.5, 0.1)
+    assert (TrainConfig().class_recolour_p, TrainConfig().class_recolour_max_blend) == (0.6, 0.8)  # r9-r16's strength
+
 
 def test_lr_schedule_warmup_then_cosine():
     f = [lr_factor(s, 100, 10, 0.01) for s in range(100)]

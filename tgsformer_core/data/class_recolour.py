@@ -43,9 +43,28 @@ class ClassRecolourConfig:
     gain_log: float = 0.5
     """Channel gains ``exp(e)`` with ``e`` drawn per channel from ``[-gain_log, gain_log]``."""
     max_blend: float = 0.8
-    """Blend towards a random colour (brightness included) by a weight drawn from ``[0, max_blend]``;
+    """Blend towards a random colour (brightness included) by a weight drawn from ``[min_blend, max_blend]``;
     the colour is scaled by each pixel's luma relative to the region's mean, so shading and texture
     survive the blend while the region's brightness does not (a near-black TV can turn pale)."""
+    min_blend: float = 0.0
+    """The blend's weight is drawn from ``[min_blend, max_blend]``."""
+    shade_offset: float = 0.0
+    """The blend's shading is ``(luma + shade_offset) / (mean luma + shade_offset)``: at 0 a region's
+    relative texture is kept whatever its brightness, so a near-black region's sensor noise comes out
+    as a strong speckle (a cue of its own); an offset of about 0.1 keeps the texture of bright
+    regions and flattens that noise."""
+
+    def __post_init__(self) -> None:
+        for name in ("p_class", "max_blend", "min_blend"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise InputError(f"ClassRecolourConfig.{name}: expected a value in [0, 1], got {v}")
+        if self.shade_offset < 0:
+            raise InputError(f"ClassRecolourConfig.shade_offset: expected >= 0, got {self.shade_offset}")
+        if self.min_blend > self.max_blend:
+            raise InputError(f"ClassRecolourConfig.min_blend: expected <= max_blend {self.max_blend}, got {self.min_blend}")
+        if self.gain_log < 0:
+            raise InputError(f"ClassRecolourConfig.gain_log: expected >= 0, got {self.gain_log}")
 
 
 def pixel_labels(
@@ -146,9 +165,9 @@ def class_recolour(
         px = x[:, mask]  # [3, n]
         perm = list(_ALL_PERMS[min(int(float(d[1]) * len(_ALL_PERMS)), len(_ALL_PERMS) - 1)])
         gains = torch.exp((2 * d[2:5] - 1) * cfg.gain_log).float().view(3, 1)
-        blend = float(d[5]) * cfg.max_blend
+        blend = cfg.min_blend + float(d[5]) * (cfg.max_blend - cfg.min_blend)
         colour = d[6:9].float().view(3, 1)
         luma = (px * w).sum(0, keepdim=True)
-        shade = (luma / (luma.mean() + 1e-3)).clamp(max=3.0)
+        shade = ((luma + cfg.shade_offset) / (luma.mean() + cfg.shade_offset + 1e-3)).clamp(max=3.0)
         out[:, mask] = ((1 - blend) * px[perm] * gains + blend * colour * shade).clamp(0.0, 1.0)
     return out.contiguous()

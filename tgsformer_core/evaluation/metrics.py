@@ -156,7 +156,8 @@ class SSCMetrics:
         Returns a dict with ``iou``, ``precision``, ``recall`` (geometry: occupied vs empty),
         ``miou``, ``per_class`` (name -> IoU for classes ``1 .. C-1``), ``absent_classes``
         (names), and ``counts`` (``tp``, ``fp``, ``fn`` lists over all ``C`` labels,
-        ``geo_tp``, ``geo_fp``, ``geo_fn``, ``n_voxels``, Python ints).
+        ``geo_tp``, ``geo_fp``, ``geo_fn``, ``n_voxels``, Python ints, and ``confusion``: the
+        ``[C][C]`` matrix, rows the target label, columns the predicted one).
         """
         cm = self._cm
         tp = cm.diag()
@@ -191,6 +192,7 @@ class SSCMetrics:
                 "geo_fp": geo_fp,
                 "geo_fn": geo_fn,
                 "n_voxels": int(cm.sum()),
+                "confusion": cm.tolist(),
             },
         }
 

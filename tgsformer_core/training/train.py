@@ -49,6 +49,7 @@ import yaml
 from torch import Tensor
 from torch.utils.data import ConcatDataset
 
+from tgsformer_core.data.class_recolour import ClassRecolourConfig
 from tgsformer_core.errors import InputError
 from tgsformer_core.training.distributed import (
     DistInfo,
@@ -135,6 +136,17 @@ class TrainConfig:
     """Also a colour transform of its own for each class's pixels, labelled from the frame's depth,
     pose and target (:func:`~tgsformer_core.data.class_recolour.class_recolour`, issue 24). Off by
     default: not in the paper's recipe."""
+    class_recolour_p: float = 0.6
+    """With ``class_recolour``: the probability that each class present in a frame is recoloured
+    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.p_class`)."""
+    class_recolour_max_blend: float = 0.8
+    """With ``class_recolour``: the largest weight of the blend towards a random colour
+    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.max_blend`)."""
+    class_recolour_min_blend: float = 0.0
+    """With ``class_recolour``: the smallest weight of that blend."""
+    class_recolour_shade_offset: float = 0.0
+    """With ``class_recolour``: the blend's shading offset
+    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.shade_offset`)."""
     num_workers: int = 0
     seed: int = 0
     device: str = "auto"
@@ -403,10 +415,19 @@ def collate(dataset, indices: list[int]) -> dict[str, Any]:
     return collate_frames([dataset[i] for i in indices])
 
 
-def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int, appearance: bool = False, class_recolour: bool = False) -> dict[str, Any]:
+def augment_batch(
+    batch: dict[str, Any],
+    seed: int,
+    step: int,
+    rank: int,
+    appearance: bool = False,
+    class_recolour: bool = False,
+    recolour_config: ClassRecolourConfig | None = None,
+) -> dict[str, Any]:
     """Photometric jitter of the images (with ``class_recolour``, first each class's pixels
-    recoloured on their own; with ``appearance``, then exposure / channel shuffle / grey / blur),
-    deterministic in ``(seed, step, rank)``; every other key is passed through."""
+    recoloured on their own, by ``recolour_config`` or its defaults; with ``appearance``, then
+    exposure / channel shuffle / grey / blur), deterministic in ``(seed, step, rank)``; every other
+    key is passed through."""
     from tgsformer_core.data.augment import appearance_augment, photometric_augment
 
     g = torch.Generator().manual_seed((seed * 1_000_003 + step) * 97 + rank)
@@ -420,7 +441,7 @@ def augment_batch(batch: dict[str, Any], seed: int, step: int, rank: int, appear
         if missing:
             raise InputError(f"class_recolour: the batch has no {', '.join(missing)} (it labels pixels from depth, pose and target)")
         images = [
-            recolour(img, pixel_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b]), generator=g)
+            recolour(img, pixel_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b]), generator=g, config=recolour_config)
             for b, img in enumerate(images)
         ]
     images = [photometric_augment(img, generator=g) for img in images]
@@ -545,6 +566,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_weights=cw))
         if info.is_main:
             log.info("focal class weights (%s): %s", cfg.class_weights, [round(w, 4) for w in cw])
+    recolour_config = ClassRecolourConfig(
+        p_class=cfg.class_recolour_p, max_blend=cfg.class_recolour_max_blend, min_blend=cfg.class_recolour_min_blend, shade_offset=cfg.class_recolour_shade_offset
+    )
     model, mcfg = build_model(cfg, device)
     model.set_stage(cfg.stage)
     base_lr = cfg.lr * (cfg.stage2_lr_mult if cfg.stage == 2 else 1.0)
@@ -629,7 +653,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         else:
             batch = collate(dataset, indices)
         if cfg.augment:
-            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment, cfg.class_recolour)
+            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment, cfg.class_recolour, recolour_config)
         if cfg.stage == 1:
             terms = mono_loss(proxy, batch, cfg.loss, device)
         else:
@@ -776,6 +800,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--class-recolour",
         action="store_true",
         help="also a random colour transform per class, on the pixels its depth lands in (issue 24; off by default, not the paper's recipe)",
+    )
+    p.add_argument("--class-recolour-p", type=float, default=d.class_recolour_p, help="with --class-recolour: probability that each class in a frame is recoloured")
+    p.add_argument(
+        "--class-recolour-max-blend", type=float, default=d.class_recolour_max_blend, help="with --class-recolour: largest blend weight towards a random colour"
+    )
+    p.add_argument("--class-recolour-min-blend", type=float, default=d.class_recolour_min_blend, help="with --class-recolour: smallest blend weight")
+    p.add_argument(
+        "--class-recolour-shade-offset", type=float, default=d.class_recolour_shade_offset, help="with --class-recolour: shading offset (0.1 flattens dark regions' noise)"
     )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
