@@ -177,15 +177,22 @@ def test_class_recolour_draws_the_same_count_whatever_the_labels():
     assert torch.equal(torch.rand(4, generator=g1), torch.rand(4, generator=g2))
 
 
-def test_class_recolour_breaks_the_link_between_a_class_and_its_palette():
-    """Two classes in fixed palette colours (a near-black 'TV', a pale 'bed'): over many draws, each
-    class's mean colour spreads widely, and the TV is no longer always the darker of the two."""
+def _tv_beside_bed() -> tuple[torch.Tensor, torch.Tensor]:
+    """``([3, 16, 20] image, [16, 20] labels)``: a flat near-black 'TV' (class 9) on the left half,
+    a flat pale 'bed' (class 6) on the right, in their palette colours."""
     H, W = 16, 20
     labels = torch.full((H, W), 9, dtype=torch.long)
     labels[:, W // 2 :] = 6
     img = torch.empty(3, H, W)
     img[:, labels == 9] = torch.tensor([0.06, 0.06, 0.07]).view(3, 1)
     img[:, labels == 6] = torch.tensor([0.85, 0.80, 0.70]).view(3, 1)
+    return img, labels
+
+
+def test_class_recolour_breaks_the_link_between_a_class_and_its_palette():
+    """Two classes in fixed palette colours (a near-black 'TV', a pale 'bed'): over many draws, each
+    class's mean colour spreads widely, and the TV is no longer always the darker of the two."""
+    img, labels = _tv_beside_bed()
     means = {6: [], 9: []}
     tv_darker = 0
     for s in range(200):
@@ -208,12 +215,7 @@ def test_a_blend_floor_takes_the_palettes_brightness_order_away():
     """The near-black 'TV' beside the pale 'bed': with the default blend (0-0.8) the TV stays the
     darker of the two on nearly every draw (which is how a model can still tell a TV by its darkness);
     with the blend drawn from 0.8-1 the order is close to a coin toss."""
-    H, W = 16, 20
-    labels = torch.full((H, W), 9, dtype=torch.long)
-    labels[:, W // 2 :] = 6
-    img = torch.empty(3, H, W)
-    img[:, labels == 9] = torch.tensor([0.06, 0.06, 0.07]).view(3, 1)
-    img[:, labels == 6] = torch.tensor([0.85, 0.80, 0.70]).view(3, 1)
+    img, labels = _tv_beside_bed()
 
     def tv_darker(cfg: ClassRecolourConfig) -> int:
         n = 0
