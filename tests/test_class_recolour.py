@@ -104,11 +104,11 @@ def test_majority_fill_matches_a_window_count_reference(seed):
         np.testing.assert_array_equal(_majority(labels, valid, r).numpy(), _reference_majority(labels.numpy(), valid.numpy(), r))
 
 
-def test_pixel_labels_on_an_analytic_wall_with_a_box_in_front():
+def _wall_and_box_frame():
     """A camera at x = 0.4 m looks along +x at a wall (class 3) filling the voxel column x = 40
     (3.20-3.28 m) and a box (class 5) at x = 20-23 in front of its middle. The depth of every
     pixel is known in closed form (optical axis along x: camera z = world x distance), with 1 cm
-    of noise: every pixel must get the class of the surface it sees."""
+    of noise. Returns ``(depth [H, W], K, T_world_cam, origin, target, on_box [H, W] bool)``."""
     H, W = 24, 32
     K = torch.tensor([[20.0, 0.0, 15.5], [0.0, 20.0, 11.5], [0.0, 0.0, 1.0]])
     cam = [0.4, 2.4, 1.44]
@@ -126,13 +126,41 @@ def test_pixel_labels_on_an_analytic_wall_with_a_box_in_front():
     z_at_box = cam[2] - (v - K[1, 2]) / K[1, 1] * box_z
     on_box = (y_at_box > 27 * VOX + 0.02) & (y_at_box < 33 * VOX - 0.02) & (z_at_box > 15 * VOX + 0.02) & (z_at_box < 21 * VOX - 0.02)
     depth = torch.where(on_box, torch.full_like(u, box_z), torch.full_like(u, wall_z)) + 0.01 * torch.randn(H, W, generator=g, dtype=torch.float64)
-    labels = pixel_labels(depth.float(), K, T.float(), origin, target)
+    return depth.float(), K, T.float(), origin, target, on_box
+
+
+def test_pixel_labels_on_an_analytic_wall_with_a_box_in_front():
+    """Every pixel of :func:`_wall_and_box_frame` gets the class of the surface it sees."""
+    depth, K, T, origin, target, on_box = _wall_and_box_frame()
+    H, W = depth.shape
+    labels = pixel_labels(depth, K, T, origin, target)
     assert on_box.any() and (~on_box).any()
     assert (labels[on_box] == 5).all() and (labels[~on_box] == 3).all()
     # nothing labelled where the voxels are unknown or empty, nor without depth
-    assert (pixel_labels(depth.float(), K, T.float(), origin, torch.full_like(target, 255)) == NO_LABEL).all()
-    assert (pixel_labels(torch.zeros(H, W), K, T.float(), origin, target) == NO_LABEL).all()
-    assert (pixel_labels(depth.float()[None], K, T.float(), origin, target) == labels).all()  # [1, H, W] as the loaders give it
+    assert (pixel_labels(depth, K, T, origin, torch.full_like(target, 255)) == NO_LABEL).all()
+    assert (pixel_labels(torch.zeros(H, W), K, T, origin, target) == NO_LABEL).all()
+    assert (pixel_labels(depth[None], K, T, origin, target) == labels).all()  # [1, H, W] as the loaders give it
+
+
+def test_pixel_labels_fill_an_outline_without_depth_only_when_asked():
+    """The box's outline loses its depth (both sides of the edge, as a depth camera's do) and the
+    wall has a wide hole: by default neither is labelled; with ``fill_missing_depth`` the outline
+    takes its neighbours' classes and the hole only within ``fill_px`` of its rim."""
+    depth, K, T, origin, target, on_box = _wall_and_box_frame()
+    grown = torch.nn.functional.max_pool2d(on_box[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0
+    shrunk = -torch.nn.functional.max_pool2d(-on_box[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0
+    outline = grown & ~shrunk
+    hole = torch.zeros_like(on_box)
+    hole[0:9, 0:9] = True  # the wall's top-left corner
+    holed = torch.where(outline | hole, torch.zeros_like(depth), depth)
+    plain = pixel_labels(holed, K, T, origin, target)
+    filled = pixel_labels(holed, K, T, origin, target, fill_missing_depth=True)
+    assert outline.sum() > 20 and (plain[outline] == NO_LABEL).all() and (plain[hole] == NO_LABEL).all()
+    assert (filled[outline] != NO_LABEL).all() and set(filled[outline].unique().tolist()) == {3, 5}
+    assert (filled[~(outline | hole)] == plain[~(outline | hole)]).all()  # labelled pixels keep theirs
+    assert (filled[0:7, 0:7] == NO_LABEL).all() and (filled[hole & ~(filled == NO_LABEL)] == 3).all()
+    assert (filled[7:9, 0:9] == 3).all()  # within fill_px = 2 of the hole's rim: the wall
+    assert torch.equal(filled, torch.from_numpy(_reference_majority(plain.numpy(), np.ones(tuple(on_box.shape), dtype=bool), 2)))
 
 
 def test_pixel_labels_reject_wrong_shapes():

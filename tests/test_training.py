@@ -107,9 +107,21 @@ def test_augment_batch_class_recolour_labels_pixels_from_the_batch_and_needs_its
     from tgsformer_core.training.train import build_parser
 
     flags = ["--class-recolour", "--class-recolour-p", "1", "--class-recolour-max-blend", "0.95", "--class-recolour-min-blend", "0.5", "--class-recolour-shade-offset", "0.1"]
+    flags += ["--class-recolour-fill-px", "4", "--class-recolour-fill-missing-depth"]
     args = build_parser().parse_args(["--data", "d", "--out", "o", *flags])
     got = (args.class_recolour, args.class_recolour_p, args.class_recolour_max_blend, args.class_recolour_min_blend, args.class_recolour_shade_offset)
-    assert got == (True, 1.0, 0.95, 0.5, 0.1)
+    assert got == (True, 1.0, 0.95, 0.5, 0.1) and (args.class_recolour_fill_px, args.class_recolour_fill_missing_depth) == (4, True)
+    # the batch's labels follow the config's labelling: a wall without depth is recoloured only when it fills missing depth
+    no_depth = {**batch, "depth": torch.zeros_like(batch["depth"])}
+    no_depth["depth"][0, 0, :, 8:] = batch["depth"][0, 0, :, 8:]  # the left half of the first frame has lost its depth
+    plain_cfg = ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0, fill_px=8)
+    fill_cfg = ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0, fill_px=8, fill_missing_depth=True)
+    base = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=ClassRecolourConfig(p_class=0.0))["image"][0]
+    plain_img = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=plain_cfg)["image"][0]
+    fill_img = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=fill_cfg)["image"][0]
+    # (the photometric jitter after it works on the whole image's mean, so a recoloured right half nudges the left by ~0.001)
+    assert float((plain_img[:, :, :8] - base[:, :, :8]).abs().max()) < 0.01
+    assert float((fill_img[:, :, :8] - base[:, :, :8]).abs().mean()) > 0.05
     assert (TrainConfig().class_recolour_p, TrainConfig().class_recolour_max_blend) == (0.6, 0.8)  # r9-r16's strength
 
 

@@ -53,6 +53,12 @@ class ClassRecolourConfig:
     relative texture is kept whatever its brightness, so a near-black region's sensor noise comes out
     as a strong speckle (a cue of its own); an offset of about 0.1 keeps the texture of bright
     regions and flattens that noise."""
+    fill_px: int = 2
+    """The labelling's hole fill radius (:func:`pixel_labels`'s ``fill_px``, through
+    :func:`recolour_labels`)."""
+    fill_missing_depth: bool = False
+    """Label the pixels where depth is missing too (:func:`pixel_labels`'s ``fill_missing_depth``,
+    through :func:`recolour_labels`), so an object's outline is recoloured with it."""
 
     def __post_init__(self) -> None:
         for name in ("p_class", "max_blend", "min_blend"):
@@ -63,6 +69,8 @@ class ClassRecolourConfig:
             raise InputError(f"ClassRecolourConfig.shade_offset: expected >= 0, got {self.shade_offset}")
         if self.min_blend > self.max_blend:
             raise InputError(f"ClassRecolourConfig.min_blend: expected <= max_blend {self.max_blend}, got {self.min_blend}")
+        if self.fill_px < 0:
+            raise InputError(f"ClassRecolourConfig.fill_px: expected >= 0, got {self.fill_px}")
         if self.gain_log < 0:
             raise InputError(f"ClassRecolourConfig.gain_log: expected >= 0, got {self.gain_log}")
 
@@ -76,6 +84,7 @@ def pixel_labels(
     voxel_size_m: float = VOXEL_SIZE_M,
     offsets_vox: tuple[float, ...] = (0.5, 1.5, -0.5),
     fill_px: int = 2,
+    fill_missing_depth: bool = False,
 ) -> Tensor:
     """``[H, W]`` int64 class of the surface each pixel's depth lands on, :data:`NO_LABEL` where
     there is none (no depth, outside the grid, only empty or unknown voxels there).
@@ -85,7 +94,10 @@ def pixel_labels(
     turn and the first labelled voxel wins. Then each pixel with depth still without a label takes
     the most frequent label of the ``(2 fill_px + 1)^2`` window around it (ties: the lower class),
     which fills the speckle that depth noise leaves at voxel faces (0: off). Labelled pixels keep
-    theirs, so small objects' edges are not eroded.
+    theirs, so small objects' edges are not eroded. With ``fill_missing_depth`` the fill also
+    reaches pixels without depth: a depth camera loses the returns along an object's outline, and
+    left unlabelled that outline keeps its original colour through the recolouring (a near-black
+    TV keeps a black border); wide holes (window glass) stay unlabelled beyond ``fill_px``.
     """
     if depth_m.dim() == 3 and depth_m.shape[0] == 1:
         depth_m = depth_m[0]
@@ -120,8 +132,22 @@ def pixel_labels(
         take = (out == NO_LABEL) & inside & (lab > 0) & (lab < N_CLASSES)
         out = torch.where(take, lab, out)
     if fill_px > 0:
-        out = _majority(out, valid, fill_px)
+        out = _majority(out, torch.ones_like(valid) if fill_missing_depth else valid, fill_px)
     return out
+
+
+def recolour_labels(
+    depth_m: Tensor,  # [H, W] or [1, H, W] metres, camera z
+    K: Tensor,  # [3, 3] intrinsics of the H x W image
+    T_world_cam: Tensor,  # [4, 4] camera optical frame -> world
+    voxel_origin: Tensor,  # [3] world corner of voxel (0, 0, 0), metres
+    target: Tensor,  # [X, Y, Z] int labels, x-major world-aligned grid
+    config: ClassRecolourConfig | None = None,
+) -> Tensor:
+    """``[H, W]`` :func:`pixel_labels` with ``config``'s labelling options (``fill_px``,
+    ``fill_missing_depth``): the labels :func:`class_recolour` is given under that config."""
+    cfg = config or ClassRecolourConfig()
+    return pixel_labels(depth_m, K, T_world_cam, voxel_origin, target, fill_px=cfg.fill_px, fill_missing_depth=cfg.fill_missing_depth)
 
 
 def _majority(labels: Tensor, valid: Tensor, r: int) -> Tensor:

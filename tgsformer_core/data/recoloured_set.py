@@ -31,7 +31,7 @@ import torch
 from PIL import Image
 
 from tgsformer_core.data._io import _resolve_file, load_frame, read_pickle
-from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour, pixel_labels
+from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour, recolour_labels
 from tgsformer_core.errors import DataError, InputError
 
 MANIFEST = "recoloured_set.json"
@@ -57,7 +57,7 @@ def recolour_frame(
     with Image.open(img_path) as im:
         hw = (im.height, im.width)
     f = load_frame(occ_root, scene, frame, hw)
-    labels = pixel_labels(f["depth"], f["K"], f["T_world_cam"], f["voxel_origin"], f["target"])
+    labels = recolour_labels(f["depth"], f["K"], f["T_world_cam"], f["voxel_origin"], f["target"], config)
     g = torch.Generator().manual_seed(frame_seed(seed, scene, frame))
     out = class_recolour(f["image"], labels, g, config)  # [3, H, W] in [0, 1]
     return img_path, (out.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
@@ -119,7 +119,7 @@ def recolour_dataset(
         "class_recolour": asdict(cfg),
         "jpeg_quality": jpeg_quality,
         "frames": len(frames),
-        "rule": "tgsformer_core.data.class_recolour (the training rule), one generator per frame (frame_seed)",
+        "rule": "tgsformer_core.data.class_recolour (the training rule: recolour_labels, class_recolour), one generator per frame (frame_seed)",
     }
     (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     tmp.rename(out)
@@ -135,10 +135,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-blend", type=float, default=ClassRecolourConfig.max_blend)
     p.add_argument("--min-blend", type=float, default=ClassRecolourConfig.min_blend)
     p.add_argument("--shade-offset", type=float, default=ClassRecolourConfig.shade_offset)
+    p.add_argument("--fill-px", type=int, default=ClassRecolourConfig.fill_px, help="the labelling's hole fill radius, pixels")
+    p.add_argument("--fill-missing-depth", action="store_true", help="also recolour the pixels without depth along outlines")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
     try:
-        cfg = ClassRecolourConfig(p_class=args.p_class, max_blend=args.max_blend, min_blend=args.min_blend, shade_offset=args.shade_offset)
+        cfg = ClassRecolourConfig(
+            p_class=args.p_class, max_blend=args.max_blend, min_blend=args.min_blend, shade_offset=args.shade_offset, fill_px=args.fill_px, fill_missing_depth=args.fill_missing_depth
+        )
         manifest = recolour_dataset(Path(args.src), Path(args.out), args.seed, cfg, progress=args.progress)
     except (InputError, DataError) as e:
         print(f"recoloured_set: {e}", file=sys.stderr)

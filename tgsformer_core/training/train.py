@@ -147,6 +147,12 @@ class TrainConfig:
     class_recolour_shade_offset: float = 0.0
     """With ``class_recolour``: the blend's shading offset
     (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.shade_offset`)."""
+    class_recolour_fill_px: int = 2
+    """With ``class_recolour``: the labelling's hole fill radius, pixels
+    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.fill_px`)."""
+    class_recolour_fill_missing_depth: bool = False
+    """With ``class_recolour``: also label (and so recolour) the pixels without depth along outlines
+    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.fill_missing_depth`)."""
     num_workers: int = 0
     seed: int = 0
     device: str = "auto"
@@ -435,13 +441,18 @@ def augment_batch(
     images = list(batch["image"])
     if class_recolour:
         from tgsformer_core.data.class_recolour import class_recolour as recolour
-        from tgsformer_core.data.class_recolour import pixel_labels
+        from tgsformer_core.data.class_recolour import recolour_labels
 
         missing = [k for k in ("depth", "K", "T_world_cam", "voxel_origin", "target") if k not in batch]
         if missing:
             raise InputError(f"class_recolour: the batch has no {', '.join(missing)} (it labels pixels from depth, pose and target)")
         images = [
-            recolour(img, pixel_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b]), generator=g, config=recolour_config)
+            recolour(
+                img,
+                recolour_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b], recolour_config),
+                generator=g,
+                config=recolour_config,
+            )
             for b, img in enumerate(images)
         ]
     images = [photometric_augment(img, generator=g) for img in images]
@@ -567,7 +578,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         if info.is_main:
             log.info("focal class weights (%s): %s", cfg.class_weights, [round(w, 4) for w in cw])
     recolour_config = ClassRecolourConfig(
-        p_class=cfg.class_recolour_p, max_blend=cfg.class_recolour_max_blend, min_blend=cfg.class_recolour_min_blend, shade_offset=cfg.class_recolour_shade_offset
+        p_class=cfg.class_recolour_p, max_blend=cfg.class_recolour_max_blend, min_blend=cfg.class_recolour_min_blend, shade_offset=cfg.class_recolour_shade_offset,
+        fill_px=cfg.class_recolour_fill_px,
+        fill_missing_depth=cfg.class_recolour_fill_missing_depth,
     )
     model, mcfg = build_model(cfg, device)
     model.set_stage(cfg.stage)
@@ -806,6 +819,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--class-recolour-max-blend", type=float, default=d.class_recolour_max_blend, help="with --class-recolour: largest blend weight towards a random colour"
     )
     p.add_argument("--class-recolour-min-blend", type=float, default=d.class_recolour_min_blend, help="with --class-recolour: smallest blend weight")
+    p.add_argument("--class-recolour-fill-px", type=int, default=d.class_recolour_fill_px, help="with --class-recolour: the labelling's hole fill radius, pixels")
+    p.add_argument(
+        "--class-recolour-fill-missing-depth",
+        action="store_true",
+        help="with --class-recolour: also recolour the pixels without depth along outlines (else they keep their colour)",
+    )
     p.add_argument(
         "--class-recolour-shade-offset", type=float, default=d.class_recolour_shade_offset, help="with --class-recolour: shading offset (0.1 flattens dark regions' noise)"
     )
