@@ -3,7 +3,8 @@ palette independence.
 
 Every frame's image goes through the training-time class-region recolouring
 (:func:`~tgsformer_core.data.class_recolour.class_recolour`, labels from the frame's own depth,
-pose and target by :func:`~tgsformer_core.data.class_recolour.pixel_labels`), with one seeded
+pose and target by :func:`~tgsformer_core.data.class_recolour.recolour_labels` under the same
+config), with one seeded
 generator per frame; every other file (depth, pickles, the EmbodiedOcc tree, the generator's
 config) is hard-linked, so both protocols evaluate the same scenes, labels and cameras as the
 source, only with the classes' colours drawn apart.

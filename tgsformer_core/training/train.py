@@ -578,7 +578,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         if info.is_main:
             log.info("focal class weights (%s): %s", cfg.class_weights, [round(w, 4) for w in cw])
     recolour_config = ClassRecolourConfig(
-        p_class=cfg.class_recolour_p, max_blend=cfg.class_recolour_max_blend, min_blend=cfg.class_recolour_min_blend, shade_offset=cfg.class_recolour_shade_offset,
+        p_class=cfg.class_recolour_p,
+        max_blend=cfg.class_recolour_max_blend,
+        min_blend=cfg.class_recolour_min_blend,
+        shade_offset=cfg.class_recolour_shade_offset,
         fill_px=cfg.class_recolour_fill_px,
         fill_missing_depth=cfg.class_recolour_fill_missing_depth,
     )
