@@ -5,6 +5,8 @@ the source's, so both protocols load the same scenes, labels and cameras."""
 from __future__ import annotations
 
 import hashlib
+import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +67,10 @@ def test_labelled_pixels_are_recoloured_and_the_rest_only_re_encoded(source, cop
         changed.append(diff[labels != NO_LABEL])
         kept.append(diff[labels == NO_LABEL])
         # the copy's image is the recolouring of the source's, up to the JPEG encoding
-        _, rgb = recolour_frame(occ_src, scene, frame, 1, ClassRecolourConfig(p_class=1.0))
+        img_path, rgb = recolour_frame(occ_src, scene, frame, 1, ClassRecolourConfig(p_class=1.0))
+        assert img_path == occ_src / f"posed_images/{scene}/{frame}.jpg" and rgb.shape == (*HW, 3)
+        stored = load_frame(occ_src, scene, frame, None)  # None: the stored size
+        assert stored["image_path"] == str(img_path) and torch.equal(stored["image"], a["image"])
         written = np.asarray(Image.open(occ_out / f"posed_images/{scene}/{frame}.jpg"), dtype=float)
         assert np.abs(written - rgb).mean() < 10.0  # 4:2:0 chroma at 80 x 60 blurs the recoloured edges
     changed, kept = torch.cat(changed), torch.cat(kept)
@@ -88,6 +93,11 @@ def test_seeded_per_frame_and_refuses_to_overwrite(source, copy, tmp_path):
     with pytest.raises(InputError, match="gathered_data"):
         recolour_dataset(tmp_path, tmp_path / "x", seed=1, progress=False)
     assert main(["--src", str(tmp_path / "missing"), "--out", str(tmp_path / "y"), "--no-progress"]) == 2
+    flags = ["--p-class", "0.5", "--min-blend", "0.2", "--max-blend", "0.9", "--shade-offset", "0.1", "--fill-px", "3", "--fill-missing-depth"]
+    assert main(["--src", str(source), "--out", str(tmp_path / "cli"), "--seed", "2", "--no-progress", *flags]) == 0
+    want = ClassRecolourConfig(p_class=0.5, min_blend=0.2, max_blend=0.9, shade_offset=0.1, fill_px=3, fill_missing_depth=True)
+    assert json.loads((tmp_path / "cli" / MANIFEST).read_text())["class_recolour"] == asdict(want)
+    assert main(["--src", str(source), "--out", str(tmp_path / "bad"), "--min-blend", "0.95", "--no-progress"]) == 2  # above max_blend
 
 
 def test_the_copy_evaluates_through_the_embodied_loader(copy, source):

@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour
 from tgsformer_core.errors import InputError
 from tgsformer_core.training.run_log import plot_curves, read_csv, running_mean
-from tgsformer_core.training.train import TrainConfig, lr_factor, train
+from tgsformer_core.training.train import TrainConfig, config_from_args, lr_factor, train, write_train_config
 
 pytestmark = pytest.mark.slow
 
@@ -78,51 +79,90 @@ def test_augment_batch_class_recolour_labels_pixels_from_the_batch_and_needs_its
         "target": target,
     }
     plain = augment_batch(batch, 0, 5, 0)
-    recol = [augment_batch(batch, 0, s, 0, class_recolour=True) for s in range(5, 13)]
-    assert torch.equal(recol[0]["image"], augment_batch(batch, 0, 5, 0, class_recolour=True)["image"])  # seeded
+    recol = [augment_batch(batch, 0, s, 0, recolour=ClassRecolourConfig()) for s in range(5, 13)]
+    assert torch.equal(recol[0]["image"], augment_batch(batch, 0, 5, 0, recolour=ClassRecolourConfig())["image"])  # seeded
     assert any(not torch.equal(r["image"][0], plain["image"][0]) for r in recol)  # the wall is recoloured on some steps
     assert recol[0]["target"] is batch["target"] and recol[0]["depth"] is batch["depth"]
     assert all(r["image"].min() >= 0 and r["image"].max() <= 1 for r in recol)
     with pytest.raises(InputError, match="voxel_origin"):
-        augment_batch({k: v for k, v in batch.items() if k != "voxel_origin"}, 0, 5, 0, class_recolour=True)
+        augment_batch({k: v for k, v in batch.items() if k != "voxel_origin"}, 0, 5, 0, recolour=ClassRecolourConfig())
     assert TrainConfig().class_recolour is False  # off by default (not in the paper's recipe)
 
     # its strength: p = 1 recolours the wall on every step; p = 0 on none, whatever the blend (the draws are
     # still taken, so the photometric jitter after it is the same as with any other p)
-    from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour
-
     always = ClassRecolourConfig(p_class=1.0, max_blend=1.0)
     never, never_weak = ClassRecolourConfig(p_class=0.0), ClassRecolourConfig(p_class=0.0, max_blend=0.1)
     labels = torch.full((12, 16), 3)
     for s in range(5, 13):
-        never_img = augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=never)["image"]
-        assert not torch.equal(augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=always)["image"][0], never_img[0])
-        assert torch.equal(augment_batch(batch, 0, s, 0, class_recolour=True, recolour_config=never_weak)["image"], never_img)
+        never_img = augment_batch(batch, 0, s, 0, recolour=never)["image"]
+        assert not torch.equal(augment_batch(batch, 0, s, 0, recolour=always)["image"][0], never_img[0])
+        assert torch.equal(augment_batch(batch, 0, s, 0, recolour=never_weak)["image"], never_img)
         g = torch.Generator().manual_seed(s)
         assert torch.equal(class_recolour(batch["image"][0], labels, g, never), batch["image"][0])
         assert not torch.equal(class_recolour(batch["image"][0], labels, g, always), batch["image"][0])
     for bad in ({"p_class": 1.5}, {"max_blend": -0.1}, {"gain_log": -1.0}, {"min_blend": 0.9}, {"shade_offset": -0.1}):
         with pytest.raises(InputError, match=next(iter(bad))):
             ClassRecolourConfig(**bad)
-    from tgsformer_core.training.train import build_parser
-
     flags = ["--class-recolour", "--class-recolour-p", "1", "--class-recolour-max-blend", "0.95", "--class-recolour-min-blend", "0.5", "--class-recolour-shade-offset", "0.1"]
     flags += ["--class-recolour-fill-px", "4", "--class-recolour-fill-missing-depth"]
-    args = build_parser().parse_args(["--data", "d", "--out", "o", *flags])
-    got = (args.class_recolour, args.class_recolour_p, args.class_recolour_max_blend, args.class_recolour_min_blend, args.class_recolour_shade_offset)
-    assert got == (True, 1.0, 0.95, 0.5, 0.1) and (args.class_recolour_fill_px, args.class_recolour_fill_missing_depth) == (4, True)
+    cfg, _ = config_from_args(["--data", "d", "--out", "o", *flags])
+    assert cfg.class_recolour and cfg.class_recolour_config == ClassRecolourConfig(
+        p_class=1.0, max_blend=0.95, min_blend=0.5, shade_offset=0.1, fill_px=4, fill_missing_depth=True
+    )
     # the batch's labels follow the config's labelling: a wall without depth is recoloured only when it fills missing depth
     no_depth = {**batch, "depth": torch.zeros_like(batch["depth"])}
     no_depth["depth"][0, 0, :, 8:] = batch["depth"][0, 0, :, 8:]  # the left half of the first frame has lost its depth
     plain_cfg = ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0, fill_px=8)
     fill_cfg = ClassRecolourConfig(p_class=1.0, min_blend=1.0, max_blend=1.0, fill_px=8, fill_missing_depth=True)
-    base = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=ClassRecolourConfig(p_class=0.0))["image"][0]
-    plain_img = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=plain_cfg)["image"][0]
-    fill_img = augment_batch(no_depth, 0, 5, 0, class_recolour=True, recolour_config=fill_cfg)["image"][0]
+    base = augment_batch(no_depth, 0, 5, 0, recolour=ClassRecolourConfig(p_class=0.0))["image"][0]
+    plain_img = augment_batch(no_depth, 0, 5, 0, recolour=plain_cfg)["image"][0]
+    fill_img = augment_batch(no_depth, 0, 5, 0, recolour=fill_cfg)["image"][0]
     # (the photometric jitter after it works on the whole image's mean, so a recoloured right half nudges the left by ~0.001)
     assert float((plain_img[:, :, :8] - base[:, :, :8]).abs().max()) < 0.01
     assert float((fill_img[:, :, :8] - base[:, :, :8]).abs().mean()) > 0.05
-    assert (TrainConfig().class_recolour_p, TrainConfig().class_recolour_max_blend) == (0.6, 0.8)  # r9-r16's strength
+    assert TrainConfig().class_recolour_config == ClassRecolourConfig(p_class=0.6, max_blend=0.8)  # r9-r16's strength
+
+
+def test_config_file_gives_defaults_that_flags_override_and_a_run_config_reads_back(tmp_path):
+    import dataclasses
+
+    import yaml
+
+    from tgsformer_core.training.losses import LossConfig
+
+    cfg = TrainConfig(
+        data_root="d1",
+        extra_data_roots=("d2",),
+        out_dir="o",
+        stage=2,
+        lr=3e-4,
+        num_workers=1,
+        class_recolour=True,
+        class_recolour_config=ClassRecolourConfig(p_class=1.0, min_blend=0.8, max_blend=1.0, shade_offset=0.1, fill_px=4, fill_missing_depth=True, gain_log=0.3),
+        loss=LossConfig(focal_alpha=0.25),
+        model_overrides={"temporal.mode": "single"},
+    )
+    path = tmp_path / "train_config.yaml"
+    write_train_config(cfg, path)
+    got, _ = config_from_args(["--config", str(path)])
+    assert got == cfg  # a run's own train_config.yaml gives that run's config back
+    got, _ = config_from_args(["--config", str(path), "--lr", "1e-3", "--class-recolour-p", "0.5", "--also-data", "d3", "--no-class-recolour-fill-missing-depth"])
+    assert (got.lr, got.stage, got.num_workers, got.extra_data_roots) == (1e-3, 2, 1, ("d2", "d3"))  # flags win, the rest is the file's
+    assert got.class_recolour_config == dataclasses.replace(cfg.class_recolour_config, p_class=0.5, fill_missing_depth=False)
+    assert got.loss.focal_alpha == 0.25 and got.model_overrides == {"temporal.mode": "single"}
+
+    # the flat keys that r9-r17 wrote to their train_config.yaml
+    old = tmp_path / "old.yaml"
+    old.write_text(yaml.safe_dump({"data_root": "d1", "class_recolour": True, "class_recolour_p": 1.0, "class_recolour_min_blend": 0.8, "class_recolour_fill_px": 4}))
+    got, _ = config_from_args(["--config", str(old)])
+    assert got.class_recolour_config == ClassRecolourConfig(p_class=1.0, min_blend=0.8, fill_px=4)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"data_root": "d1", "learning_rate": 1.0, "class_recolour_config": {"blend": 1.0}}))
+    with pytest.raises(InputError, match="learning_rate, class_recolour_config.blend"):
+        config_from_args(["--config", str(bad)])
+    bad.write_text(yaml.safe_dump({"class_recolour_p": 2.0}))
+    with pytest.raises(InputError, match="p_class"):
+        config_from_args(["--config", str(bad)])
 
 
 def test_lr_schedule_warmup_then_cosine():
@@ -171,6 +211,27 @@ def test_time_budget_checkpoints_and_the_same_command_resumes(data, tmp_path):
     assert first["steps"] == 1 and (out / "train_state.safetensors").exists() and (out / "checkpoint").exists()
     second = train(small(data, out, steps=4, appearance_augment=True))
     assert second["steps"] == 4 and sorted(totals(out)) == [1, 2, 3, 4]
+
+
+def test_class_recolour_reaches_every_training_image_with_the_runs_config(data, tmp_path, monkeypatch):
+    """``class_recolour`` wires ``class_recolour_config`` into the loop's augmentation: every image of
+    every step goes through the recolouring under that config, and none does with it off."""
+    import tgsformer_core.data.class_recolour as cr
+
+    seen: list[ClassRecolourConfig] = []
+    real = cr.class_recolour
+
+    def counting(image, labels, generator=None, config=None):
+        seen.append(config)
+        return real(image, labels, generator, config)
+
+    monkeypatch.setattr(cr, "class_recolour", counting)
+    strong = ClassRecolourConfig(p_class=1.0, min_blend=0.8, max_blend=1.0, fill_px=4, fill_missing_depth=True)
+    train(small(data, tmp_path / "on", steps=2, batch_size=2, class_recolour=True, class_recolour_config=strong))
+    assert seen == [strong] * 4  # 2 steps x 2 frames
+    seen.clear()
+    train(small(data, tmp_path / "off", steps=2, batch_size=2, class_recolour_config=strong))
+    assert seen == []
 
 
 def test_stage2_trains_only_the_dte(data, tmp_path):

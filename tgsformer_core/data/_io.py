@@ -139,11 +139,13 @@ def load_frame(
     occ_root: Path,
     scene: str,
     frame: str,
-    image_hw: tuple[int, int],
+    image_hw: tuple[int, int] | None,
     target_axes: str = "yxz",
     target_override: np.ndarray | None = None,
 ) -> dict:
-    """One frame as the loaders return it (see :class:`~.occscannet.OccScanNetDataset`).
+    """One frame as the loaders return it (see :class:`~.occscannet.OccScanNetDataset`), its
+    image and depth resized to ``image_hw`` (None: the stored image's size), with ``image_path``
+    the colour image file it was read from.
 
     ``target_override`` (stored axis order, e.g. EmbodiedOcc's ``local_label``) replaces the pkl's
     ``target_1_4``.
@@ -159,9 +161,11 @@ def load_frame(
     stored = check_labels(stored, pkl_path, "target_1_4" if target_override is None else "local_label")
     target = target_to_xyz(stored, target_axes)
 
-    rgb = read_rgb(_resolve_file(occ_root, scene, frame, "jpg", d.get("img"), pkl_path))
+    image_path = _resolve_file(occ_root, scene, frame, "jpg", d.get("img"), pkl_path)
+    rgb = read_rgb(image_path)
     depth = read_depth_m(_resolve_file(occ_root, scene, frame, "png", d.get("depth_gt"), pkl_path))
     src_hw = rgb.shape[:2]
+    image_hw = src_hw if image_hw is None else image_hw
     K = scale_intrinsics(torch.from_numpy(K_native), src_hw, image_hw)
     fov = grid_fov_mask(origin, VOXEL_SIZE_M, LOCAL_DIMS, K.numpy(), T, image_hw)
     return {
@@ -175,4 +179,5 @@ def load_frame(
         "scene": scene,
         "frame": frame,
         "path": str(pkl_path),
+        "image_path": str(image_path),
     }

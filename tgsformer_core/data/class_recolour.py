@@ -16,7 +16,8 @@ It needs the frame's depth, pose, intrinsics and local target: stage-1 batches c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import argparse
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
@@ -73,6 +74,50 @@ class ClassRecolourConfig:
             raise InputError(f"ClassRecolourConfig.fill_px: expected >= 0, got {self.fill_px}")
         if self.gain_log < 0:
             raise InputError(f"ClassRecolourConfig.gain_log: expected >= 0, got {self.gain_log}")
+
+
+_FLAGS: tuple[tuple[str, str, str], ...] = (
+    # (ClassRecolourConfig field, flag suffix, help); gain_log has no flag
+    ("p_class", "p", "probability that each class in a frame is recoloured"),
+    ("max_blend", "max-blend", "largest blend weight towards a random colour"),
+    ("min_blend", "min-blend", "smallest blend weight"),
+    ("shade_offset", "shade-offset", "shading offset (0.1 flattens dark regions' noise)"),
+    ("fill_px", "fill-px", "the labelling's hole fill radius, pixels"),
+    ("fill_missing_depth", "fill-missing-depth", "also recolour the pixels without depth along outlines (else they keep their colour)"),
+)
+FLAG_DEST_PREFIX = "recolour_"
+"""The parsed flags' names: ``recolour_<field>`` (``recolour_p_class``, ...)."""
+
+
+def add_recolour_arguments(
+    parser: argparse.ArgumentParser,
+    prefix: str,
+    defaults: ClassRecolourConfig | None = None,
+    rename: dict[str, str] | None = None,
+    help_prefix: str = "",
+) -> None:
+    """Add one flag per strength of :class:`ClassRecolourConfig` to ``parser``: ``prefix`` + the
+    field's suffix (``rename`` maps a field to another suffix), parsed into ``recolour_<field>``
+    with ``defaults``' value (or the class's). :func:`recolour_config_from_args` reads them back.
+    ``tgsformer train`` adds them as ``--class-recolour-p`` etc., ``recoloured_set`` as ``--p-class``
+    etc.: one list of flags, so the two cannot drift apart."""
+    d = defaults or ClassRecolourConfig()
+    for name, suffix, text in _FLAGS:
+        flag = prefix + (rename or {}).get(name, suffix)
+        value = getattr(d, name)
+        if isinstance(value, bool):
+            parser.add_argument(flag, dest=FLAG_DEST_PREFIX + name, action=argparse.BooleanOptionalAction, default=value, help=help_prefix + text)
+        else:
+            parser.add_argument(flag, dest=FLAG_DEST_PREFIX + name, type=type(value), default=value, metavar=name.upper(), help=help_prefix + text)
+
+
+def recolour_config_from_args(args: argparse.Namespace, base: ClassRecolourConfig | None = None) -> ClassRecolourConfig:
+    """The :class:`ClassRecolourConfig` of flags added by :func:`add_recolour_arguments`
+    (``base``'s values, or the class defaults, for the fields without a flag); out-of-range
+    values raise :class:`~tgsformer_core.errors.InputError`."""
+    kw = {f.name: getattr(base, f.name) for f in fields(ClassRecolourConfig)} if base is not None else {}
+    kw.update({name: getattr(args, FLAG_DEST_PREFIX + name) for name, _, _ in _FLAGS})
+    return ClassRecolourConfig(**kw)
 
 
 def pixel_labels(

@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from PIL import Image
 
-from tgsformer_core.data._io import _resolve_file, load_frame, read_pickle
-from tgsformer_core.data.class_recolour import ClassRecolourConfig, class_recolour, recolour_labels
+from tgsformer_core.data._io import load_frame
+from tgsformer_core.data.class_recolour import ClassRecolourConfig, add_recolour_arguments, class_recolour, recolour_config_from_args, recolour_labels
 from tgsformer_core.errors import DataError, InputError
 
 MANIFEST = "recoloured_set.json"
@@ -53,15 +53,11 @@ def recolour_frame(
     config: ClassRecolourConfig,
 ) -> tuple[Path, np.ndarray]:
     """``(image path, [H, W, 3] uint8 RGB)``: the frame's image at its stored size, recoloured."""
-    pkl_path = occ_root / "gathered_data" / scene / f"{frame}.pkl"
-    img_path = _resolve_file(occ_root, scene, frame, "jpg", read_pickle(pkl_path).get("img"), pkl_path)
-    with Image.open(img_path) as im:
-        hw = (im.height, im.width)
-    f = load_frame(occ_root, scene, frame, hw)
+    f = load_frame(occ_root, scene, frame, None)  # the stored size
     labels = recolour_labels(f["depth"], f["K"], f["T_world_cam"], f["voxel_origin"], f["target"], config)
     g = torch.Generator().manual_seed(frame_seed(seed, scene, frame))
     out = class_recolour(f["image"], labels, g, config)  # [3, H, W] in [0, 1]
-    return img_path, (out.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
+    return Path(f["image_path"]), (out.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
@@ -132,18 +128,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--src", required=True, help="Occ-ScanNet-format dataset root (e.g. data/synth2_val8)")
     p.add_argument("--out", required=True, help="new folder for the copy")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--p-class", type=float, default=1.0, help="probability that each class in a frame is recoloured")
-    p.add_argument("--max-blend", type=float, default=ClassRecolourConfig.max_blend)
-    p.add_argument("--min-blend", type=float, default=ClassRecolourConfig.min_blend)
-    p.add_argument("--shade-offset", type=float, default=ClassRecolourConfig.shade_offset)
-    p.add_argument("--fill-px", type=int, default=ClassRecolourConfig.fill_px, help="the labelling's hole fill radius, pixels")
-    p.add_argument("--fill-missing-depth", action="store_true", help="also recolour the pixels without depth along outlines")
+    add_recolour_arguments(p, "--", ClassRecolourConfig(p_class=1.0), rename={"p_class": "p-class"})
     p.add_argument("--no-progress", dest="progress", action="store_false")
     args = p.parse_args(argv)
     try:
-        cfg = ClassRecolourConfig(
-            p_class=args.p_class, max_blend=args.max_blend, min_blend=args.min_blend, shade_offset=args.shade_offset, fill_px=args.fill_px, fill_missing_depth=args.fill_missing_depth
-        )
+        cfg = recolour_config_from_args(args)
         manifest = recolour_dataset(Path(args.src), Path(args.out), args.seed, cfg, progress=args.progress)
     except (InputError, DataError) as e:
         print(f"recoloured_set: {e}", file=sys.stderr)

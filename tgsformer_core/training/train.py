@@ -49,7 +49,7 @@ import yaml
 from torch import Tensor
 from torch.utils.data import ConcatDataset
 
-from tgsformer_core.data.class_recolour import ClassRecolourConfig
+from tgsformer_core.data.class_recolour import FLAG_DEST_PREFIX, ClassRecolourConfig, add_recolour_arguments, recolour_config_from_args
 from tgsformer_core.errors import InputError
 from tgsformer_core.training.distributed import (
     DistInfo,
@@ -136,23 +136,13 @@ class TrainConfig:
     """Also a colour transform of its own for each class's pixels, labelled from the frame's depth,
     pose and target (:func:`~tgsformer_core.data.class_recolour.class_recolour`, issue 24). Off by
     default: not in the paper's recipe."""
-    class_recolour_p: float = 0.6
-    """With ``class_recolour``: the probability that each class present in a frame is recoloured
-    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.p_class`)."""
-    class_recolour_max_blend: float = 0.8
-    """With ``class_recolour``: the largest weight of the blend towards a random colour
-    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.max_blend`)."""
-    class_recolour_min_blend: float = 0.0
-    """With ``class_recolour``: the smallest weight of that blend."""
-    class_recolour_shade_offset: float = 0.0
-    """With ``class_recolour``: the blend's shading offset
-    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.shade_offset`)."""
-    class_recolour_fill_px: int = 2
-    """With ``class_recolour``: the labelling's hole fill radius, pixels
-    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.fill_px`)."""
-    class_recolour_fill_missing_depth: bool = False
-    """With ``class_recolour``: also label (and so recolour) the pixels without depth along outlines
-    (:attr:`~tgsformer_core.data.class_recolour.ClassRecolourConfig.fill_missing_depth`)."""
+    class_recolour_config: ClassRecolourConfig = field(default_factory=ClassRecolourConfig)
+    """With ``class_recolour``: its strength and labelling (probability per class, blend range,
+    shading offset, outline fill; the defaults are r9-r16's rule). On the command line
+    ``--class-recolour-p``, ``--class-recolour-min-blend``, ``--class-recolour-max-blend``,
+    ``--class-recolour-shade-offset``, ``--class-recolour-fill-px`` and
+    ``--class-recolour-fill-missing-depth``; in a ``--config`` YAML a mapping of its fields (the flat
+    ``class_recolour_p`` ... keys that runs before 2026-12-25 wrote are read too)."""
     num_workers: int = 0
     seed: int = 0
     device: str = "auto"
@@ -164,6 +154,10 @@ class TrainConfig:
     """Focal class weights: 'none' (all 1, the paper states none), 'inverse_log' (``1 / ln(count)``
     of each class's voxels over the train split, the prior art's; computed at start and written
     to the run's ``train_config.yaml``), or a comma-separated list of 12 numbers."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.class_recolour_config, dict):  # a YAML mapping of its fields
+            self.class_recolour_config = ClassRecolourConfig(**self.class_recolour_config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -427,31 +421,28 @@ def augment_batch(
     step: int,
     rank: int,
     appearance: bool = False,
-    class_recolour: bool = False,
-    recolour_config: ClassRecolourConfig | None = None,
+    recolour: ClassRecolourConfig | None = None,
 ) -> dict[str, Any]:
-    """Photometric jitter of the images (with ``class_recolour``, first each class's pixels
-    recoloured on their own, by ``recolour_config`` or its defaults; with ``appearance``, then
-    exposure / channel shuffle / grey / blur), deterministic in ``(seed, step, rank)``; every other
-    key is passed through."""
+    """Photometric jitter of the images (with ``recolour``, first each class's pixels recoloured on
+    their own under that config; with ``appearance``, then exposure / channel shuffle / grey /
+    blur), deterministic in ``(seed, step, rank)``; every other key is passed through."""
     from tgsformer_core.data.augment import appearance_augment, photometric_augment
 
     g = torch.Generator().manual_seed((seed * 1_000_003 + step) * 97 + rank)
     batch = dict(batch)
     images = list(batch["image"])
-    if class_recolour:
-        from tgsformer_core.data.class_recolour import class_recolour as recolour
-        from tgsformer_core.data.class_recolour import recolour_labels
+    if recolour is not None:
+        from tgsformer_core.data.class_recolour import class_recolour, recolour_labels
 
         missing = [k for k in ("depth", "K", "T_world_cam", "voxel_origin", "target") if k not in batch]
         if missing:
             raise InputError(f"class_recolour: the batch has no {', '.join(missing)} (it labels pixels from depth, pose and target)")
         images = [
-            recolour(
+            class_recolour(
                 img,
-                recolour_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b], recolour_config),
+                recolour_labels(batch["depth"][b], batch["K"][b], batch["T_world_cam"][b], batch["voxel_origin"][b], batch["target"][b], recolour),
                 generator=g,
-                config=recolour_config,
+                config=recolour,
             )
             for b, img in enumerate(images)
         ]
@@ -510,12 +501,17 @@ class _Proxy:
         return self._step(frame, memory, grid)
 
 
+def write_train_config(cfg: TrainConfig, path: Path) -> None:
+    """``cfg`` as YAML at ``path`` (a run's ``train_config.yaml``; ``tgsformer train --config`` reads it back)."""
+    with Path(path).open("w") as f:
+        yaml.safe_dump(json.loads(json.dumps(dataclasses.asdict(cfg), default=list)), f, sort_keys=False)
+
+
 def save_run_configs(cfg: TrainConfig, mcfg, out: Path) -> None:
     from tgsformer_core.models.config import config_to_yaml
 
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "train_config.yaml").open("w") as f:
-        yaml.safe_dump(json.loads(json.dumps(dataclasses.asdict(cfg), default=list)), f, sort_keys=False)
+    write_train_config(cfg, out / "train_config.yaml")
     config_to_yaml(mcfg, out / "model_config.yaml")
 
 
@@ -577,14 +573,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_weights=cw))
         if info.is_main:
             log.info("focal class weights (%s): %s", cfg.class_weights, [round(w, 4) for w in cw])
-    recolour_config = ClassRecolourConfig(
-        p_class=cfg.class_recolour_p,
-        max_blend=cfg.class_recolour_max_blend,
-        min_blend=cfg.class_recolour_min_blend,
-        shade_offset=cfg.class_recolour_shade_offset,
-        fill_px=cfg.class_recolour_fill_px,
-        fill_missing_depth=cfg.class_recolour_fill_missing_depth,
-    )
+    recolour = cfg.class_recolour_config if cfg.class_recolour else None
     model, mcfg = build_model(cfg, device)
     model.set_stage(cfg.stage)
     base_lr = cfg.lr * (cfg.stage2_lr_mult if cfg.stage == 2 else 1.0)
@@ -669,7 +658,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         else:
             batch = collate(dataset, indices)
         if cfg.augment:
-            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment, cfg.class_recolour, recolour_config)
+            batch = augment_batch(batch, cfg.seed, step, info.rank, cfg.appearance_augment, recolour)
         if cfg.stage == 1:
             terms = mono_loss(proxy, batch, cfg.loss, device)
         else:
@@ -817,20 +806,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also a random colour transform per class, on the pixels its depth lands in (issue 24; off by default, not the paper's recipe)",
     )
-    p.add_argument("--class-recolour-p", type=float, default=d.class_recolour_p, help="with --class-recolour: probability that each class in a frame is recoloured")
-    p.add_argument(
-        "--class-recolour-max-blend", type=float, default=d.class_recolour_max_blend, help="with --class-recolour: largest blend weight towards a random colour"
-    )
-    p.add_argument("--class-recolour-min-blend", type=float, default=d.class_recolour_min_blend, help="with --class-recolour: smallest blend weight")
-    p.add_argument("--class-recolour-fill-px", type=int, default=d.class_recolour_fill_px, help="with --class-recolour: the labelling's hole fill radius, pixels")
-    p.add_argument(
-        "--class-recolour-fill-missing-depth",
-        action="store_true",
-        help="with --class-recolour: also recolour the pixels without depth along outlines (else they keep their colour)",
-    )
-    p.add_argument(
-        "--class-recolour-shade-offset", type=float, default=d.class_recolour_shade_offset, help="with --class-recolour: shading offset (0.1 flattens dark regions' noise)"
-    )
+    add_recolour_arguments(p, "--class-recolour-", d.class_recolour_config, help_prefix="with --class-recolour: ")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
     p.add_argument("--no-progress", dest="progress", action="store_false")
@@ -847,7 +823,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--focal-alpha", type=float, default=None, help="focal alpha (default 1.0: lambda1=100 as the paper writes it; 0.25 is the prior art's code)"
     )
-    p.add_argument("--config", default=None, help="YAML file with TrainConfig fields (CLI flags win)")
+    p.add_argument("--config", default=None, help="YAML file of TrainConfig fields, e.g. a run's train_config.yaml: its values replace the defaults, flags given here win")
     return p
 
 
@@ -861,36 +837,80 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    args = build_parser().parse_args(argv)
+_FLAT_RECOLOUR_KEYS = {
+    "class_recolour_p": "p_class",
+    "class_recolour_max_blend": "max_blend",
+    "class_recolour_min_blend": "min_blend",
+    "class_recolour_shade_offset": "shade_offset",
+    "class_recolour_fill_px": "fill_px",
+    "class_recolour_fill_missing_depth": "fill_missing_depth",
+}
+"""``train_config.yaml`` keys of the runs before the nested ``class_recolour_config`` -> its fields."""
+_NOT_CONFIG = ("config", "set", "print_class_weights", "focal_alpha")  # parser dests that are not TrainConfig fields
+
+
+def config_from_args(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
+    """The :class:`TrainConfig` of a ``tgsformer train`` command line, and its parsed flags.
+
+    With ``--config FILE`` (a YAML of TrainConfig fields, e.g. a run's own ``train_config.yaml``)
+    the file's values replace the flags' defaults: a flag given on the command line wins, a flag
+    not given keeps the file's value (``--also-data`` adds to the file's roots, ``--set`` to its
+    model overrides, ``--focal-alpha`` replaces its loss's). Unknown keys raise
+    :class:`~tgsformer_core.errors.InputError`."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
     base: dict[str, Any] = {}
     if args.config:
         base = yaml.safe_load(Path(args.config).read_text()) or {}
-    kw = {**base, **{k: v for k, v in vars(args).items() if k not in ("config", "set", "print_class_weights", "focal_alpha")}}
+        if not isinstance(base, dict):
+            raise InputError(f"{args.config}: expected a mapping of TrainConfig fields, got {type(base).__name__}")
+        base = dict(base)
+        recolour = dict(base.pop("class_recolour_config", None) or {})
+        recolour.update({_FLAT_RECOLOUR_KEYS[k]: base.pop(k) for k in list(base) if k in _FLAT_RECOLOUR_KEYS})
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(base) - known)
+        unknown += sorted(f"class_recolour_config.{k}" for k in set(recolour) - {f.name for f in dataclasses.fields(ClassRecolourConfig)})
+        if unknown:
+            raise InputError(f"{args.config}: not TrainConfig fields: {', '.join(unknown)}")
+        dests = {a.dest for a in parser._actions}
+        parser.set_defaults(**{k: v for k, v in base.items() if k in dests}, **{FLAG_DEST_PREFIX + k: v for k, v in recolour.items()})
+        args = parser.parse_args(argv)
+        base_recolour = ClassRecolourConfig(**recolour)
+    else:
+        base_recolour = None
+    parsed = {k: v for k, v in vars(args).items() if k not in _NOT_CONFIG and not k.startswith(FLAG_DEST_PREFIX)}
+    kw = {**base, **parsed}
+    kw["class_recolour_config"] = recolour_config_from_args(args, base_recolour)
     kw["model_overrides"] = {**base.get("model_overrides", {}), **parse_overrides(args.set)}
     loss_kw = dict(kw.get("loss") or {}) if isinstance(kw.get("loss"), dict) else {}
     if args.focal_alpha is not None:
         loss_kw["focal_alpha"] = args.focal_alpha
-    if isinstance(kw.get("loss"), LossConfig):
-        kw["loss"] = dataclasses.replace(kw["loss"], **loss_kw)
-    else:
-        kw["loss"] = LossConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in loss_kw.items()})
+    kw["loss"] = LossConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in loss_kw.items()})
     kw["extra_data_roots"] = tuple(kw.get("extra_data_roots") or ())
-    for root in (kw["data_root"], *kw["extra_data_roots"]):
+    return TrainConfig(**kw), args
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        cfg, args = config_from_args(argv)
+    except InputError as e:
+        print(f"tgsformer train: {e}", file=sys.stderr)
+        return 2
+    for root in (cfg.data_root, *cfg.extra_data_roots):
         if not Path(root).exists():
             print(f"tgsformer train: dataset root {root} does not exist (generate one with 'tgsformer generate')", file=sys.stderr)
             return 2
     if args.print_class_weights:
         from tgsformer_core.classes import CLASS_NAMES
 
-        counts = class_voxel_counts([kw["data_root"], *kw["extra_data_roots"]], "train")
+        counts = class_voxel_counts([cfg.data_root, *cfg.extra_data_roots], "train")
         weights = class_weights_from_counts(counts)
         print(
             json.dumps(
                 {
-                    "data": kw["data_root"],
-                    "also_data": list(kw["extra_data_roots"]),
+                    "data": cfg.data_root,
+                    "also_data": list(cfg.extra_data_roots),
                     "split": "train",
                     "classes": list(CLASS_NAMES),
                     "voxel_counts": counts,
@@ -900,7 +920,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
         return 0
-    summary = train(TrainConfig(**kw))
+    summary = train(cfg)
     print(json.dumps(summary, indent=2))
     return 0
 
