@@ -89,6 +89,31 @@ def test_unseen_appearance_keeps_val_layouts_and_swaps_palettes():
     assert _knn_balanced_accuracy(Xf, Yf, Xt, Yt) < CHANCE + 0.03
 
 
+def test_v2_independent_keeps_v2_layouts_and_cameras_and_draws_colour_apart_from_class(tmp_path):
+    base = _rooms("v2", "train", 3, frames=4)
+    indep = _rooms("v2_independent", "train", 3, frames=4)
+    for (r0, p0, s0, g0), (r1, p1, s1, g1) in zip(base, indep):
+        assert s0 == s1
+        np.testing.assert_array_equal(r0.boxes.label, r1.boxes.label)
+        np.testing.assert_array_equal(r0.boxes.center, r1.boxes.center)
+        for a, b in zip(p0, p1):
+            np.testing.assert_array_equal(a, b)
+        assert g0.random() == g1.random()  # the scene's own stream is where v2 leaves it: the renders draw alike
+        dims = tuple(int(v) for v in np.round((r0.grid_hi - r0.grid_lo) / VOXEL_SIZE_M))
+        np.testing.assert_array_equal(voxelize_room(r0, r0.grid_lo, VOXEL_SIZE_M, dims), voxelize_room(r1, r1.grid_lo, VOXEL_SIZE_M, dims))
+        assert not np.allclose(r0.boxes.color_a, r1.boxes.color_a)
+    # colour no longer tells the class: measured 0.18 with 30 + 30 rooms (v2 0.55, v3 0.16, chance 0.14)
+    Xf, Yf = _instance_colours(_rooms("v2_independent", "train", 30))
+    Xt, Yt = _instance_colours(_rooms("v2_independent", "val", 30))
+    assert _knn_balanced_accuracy(Xf, Yf, Xt, Yt) < CHANCE + 0.1
+    # its own stream: not unseen_appearance's, which no training world may draw from
+    swap = _rooms("unseen_appearance", "val", 3)
+    for (r0, *_), (r1, *_) in zip(_rooms("v2_independent", "val", 3), swap):
+        assert not np.allclose(r0.boxes.color_a, r1.boxes.color_a)
+    generate_dataset(tmp_path, 1, 0, frames_per_scene=1, image_hw=(48, 64), config=world_config("v2_independent"), workers=1, progress=False)
+    assert len(list((tmp_path / "occscannet" / "gathered_data").glob("*/*.pkl"))) == 1
+
+
 def test_unseen_appearance_is_never_a_training_split(tmp_path):
     with pytest.raises(InputError, match="never used in training"):
         generate_dataset(tmp_path, 1, 1, frames_per_scene=1, config=world_config("unseen_appearance"), progress=False)

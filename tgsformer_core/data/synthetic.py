@@ -127,11 +127,12 @@ class SyntheticConfig:
     ``v3`` shape variety within classes, any-yaw furniture, thick window frames, more clutter."""
     appearance: str = "class"
     """Appearance rule (:data:`._appearance.APPEARANCE_RULES`): ``class`` (v2: class palettes),
-    ``independent`` (v3: ``independent_share`` of the instances drawn independently of class),
+    ``independent`` (v3 and ``v2_independent``: ``independent_share`` of the instances drawn
+    independently of class),
     ``swapped`` (``unseen_appearance``: every class in another's palette, from a generator the
     training streams never use)."""
     independent_share: float = 0.75
-    """World v3: share of instances (and of floors / walls) whose appearance ignores the class."""
+    """Appearance ``independent``: share of instances (and of floors / walls) whose appearance ignores the class."""
     camera_roll_rad: float = 0.0
     """Per-scene camera roll offset range (v3: 0.15 rad); 0: v2's 0.02 rad sway only."""
 
@@ -150,6 +151,7 @@ WORLDS: dict[str, dict] = {
         "camera_roll_rad": 0.15,
     },
     "unseen_appearance": {"appearance": "swapped"},
+    "v2_independent": {"appearance": "independent"},
     "unseen": {
         "room_shapes": ("U", "corridor"),
         "room_shape_weights": (0.5, 0.5),
@@ -171,7 +173,10 @@ window frames, rooms 2.6-8.5 m, ceilings 2.2-3.4 m, cameras at 0.8-2.0 m with st
 and up to 0.15 rad roll; U rooms, corridors and cameras below 0.75 m stay out of it so ``unseen``
 stays unseen); ``unseen_appearance`` exactly v2's layouts, labels and camera paths (use the val
 split of seed 0: the same scenes as v2's val) painted by the ``swapped`` rule from a generator
-no training stream uses;
+no training stream uses; ``v2_independent`` exactly v2's layouts, labels and camera paths painted
+by v3's ``independent`` rule (``independent_share`` of the instances, floors and walls drawn
+apart from their class) from a stream of its own (:func:`independent_appearance_rng`), a training
+world: v2's rooms without v2's palette;
 ``unseen`` settings never used in training (U-shaped rooms and corridors seen from a low robot
 camera at 0.35-0.75 m), the honest generalisation split; ``v1`` the floor plans and camera band
 of the first world (rectangular rooms, 1.2-1.6 m, looking down; the rest of the world is new)."""
@@ -205,6 +210,17 @@ three entries, so this generator is never used by them)."""
 def appearance_rng(seed: int, split: str, index: int) -> np.random.Generator:
     """The generator of the ``swapped`` appearance of one scene (never a training stream)."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index), APPEARANCE_STREAM]))
+
+
+INDEPENDENT_STREAM: int = 0x1DE9
+"""Fourth entry of the seed sequence of ``v2_independent``'s appearance stream (not the
+``swapped`` stream, so training on it leaves ``unseen_appearance`` unseen)."""
+
+
+def independent_appearance_rng(seed: int, split: str, index: int) -> np.random.Generator:
+    """The generator of the ``independent`` appearance of one v2 scene (``v2_independent``); the
+    scene's own stream is left untouched, so its layout and camera path are v2's."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index), INDEPENDENT_STREAM]))
 
 
 def local_box_origin(T_world_cam: np.ndarray, grid_origin: np.ndarray, ahead_m: float, voxel: float = VOXEL_SIZE_M) -> np.ndarray:
@@ -254,8 +270,8 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
         if w.shape != (len(shapes),):
             raise InputError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
-    if cfg.geometry == "v2" and cfg.appearance not in ("class", "swapped"):
-        raise InputError(f"appearance: world geometry v2 takes 'class' or 'swapped', got {cfg.appearance!r}")
+    if cfg.geometry == "v2" and cfg.appearance not in ("class", "swapped", "independent"):
+        raise InputError(f"appearance: world geometry v2 takes 'class', 'swapped' or 'independent', got {cfg.appearance!r}")
     if cfg.geometry == "v3" and cfg.appearance != "independent":
         raise InputError(f"appearance: world geometry v3 takes 'independent', got {cfg.appearance!r}")
     room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape, variant=cfg.geometry, independent_share=cfg.independent_share)
@@ -263,6 +279,10 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
         from tgsformer_core.data._appearance import repaint_swapped
 
         repaint_swapped(room, appearance_rng(seed, split, index))
+    elif cfg.appearance == "independent" and cfg.geometry == "v2":  # v3 repaints inside build_room
+        from tgsformer_core.data._appearance import repaint_independent
+
+        repaint_independent(room, independent_appearance_rng(seed, split, index), cfg.independent_share)
     return room, rng
 
 
