@@ -479,7 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         help=(
             "generator settings: v2 (default, alias train: the shipped model's world), v3 (appearance independent of class, shape variety, "
             "wider cameras), unseen (never used in training: U rooms and corridors, camera at 0.35-0.75 m), "
-            "unseen_appearance (v2's layouts in swapped class palettes; use with --seed 0 --train 0), v1"
+            "unseen_appearance (v2's layouts in swapped class palettes; use with --seed 0 --train 0), "
+            "v2_independent (v2's layouts painted by v3's class-independent rule; for training), v1"
         ),
     )
     p.add_argument("--no-progress", action="store_true")
