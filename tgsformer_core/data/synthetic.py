@@ -175,7 +175,7 @@ stays unseen); ``unseen_appearance`` exactly v2's layouts, labels and camera pat
 split of seed 0: the same scenes as v2's val) painted by the ``swapped`` rule from a generator
 no training stream uses; ``v2_independent`` exactly v2's layouts, labels and camera paths painted
 by v3's ``independent`` rule (``independent_share`` of the instances, floors and walls drawn
-apart from their class) from a stream of its own (:func:`independent_appearance_rng`), a training
+apart from their class) from a stream of its own (:data:`INDEPENDENT_STREAM`), a training
 world: v2's rooms without v2's palette;
 ``unseen`` settings never used in training (U-shaped rooms and corridors seen from a low robot
 camera at 0.35-0.75 m), the honest generalisation split; ``v1`` the floor plans and camera band
@@ -197,30 +197,22 @@ def scene_name(split: str, index: int) -> str:
     return f"scene{(VAL_SCENE_OFFSET if split == 'val' else 0) + index:04d}_00"
 
 
-def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
-    """The generator of one scene: an independent stream per ``(seed, split, index)``."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index)]))
+def scene_rng(seed: int, split: str, index: int, stream: int | None = None) -> np.random.Generator:
+    """The generator of one scene: an independent stream per ``(seed, split, index)``. With
+    ``stream`` (a fourth seed-sequence entry: :data:`APPEARANCE_STREAM`, :data:`INDEPENDENT_STREAM`),
+    another stream of the same scene, which the three-entry training streams never draw from and
+    which leaves the scene's own stream untouched."""
+    entropy = [int(seed), SPLIT_IDS[split], int(index)]
+    return np.random.default_rng(np.random.SeedSequence(entropy if stream is None else [*entropy, int(stream)]))
 
 
 APPEARANCE_STREAM: int = 0xA11CE
-"""Fourth entry of the seed sequence of the ``swapped`` appearance stream (training streams have
-three entries, so this generator is never used by them)."""
-
-
-def appearance_rng(seed: int, split: str, index: int) -> np.random.Generator:
-    """The generator of the ``swapped`` appearance of one scene (never a training stream)."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index), APPEARANCE_STREAM]))
-
+"""``stream`` of the ``swapped`` appearance of a scene (``unseen_appearance``; never a training stream)."""
 
 INDEPENDENT_STREAM: int = 0x1DE9
-"""Fourth entry of the seed sequence of ``v2_independent``'s appearance stream (not the
-``swapped`` stream, so training on it leaves ``unseen_appearance`` unseen)."""
-
-
-def independent_appearance_rng(seed: int, split: str, index: int) -> np.random.Generator:
-    """The generator of the ``independent`` appearance of one v2 scene (``v2_independent``); the
-    scene's own stream is left untouched, so its layout and camera path are v2's."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_IDS[split], int(index), INDEPENDENT_STREAM]))
+"""``stream`` of the ``independent`` appearance of a v2 scene (``v2_independent``). Not the
+``swapped`` stream, so training on it leaves ``unseen_appearance`` unseen; the scene's own stream
+is left where v2 leaves it, so its layout and camera path are v2's."""
 
 
 def local_box_origin(T_world_cam: np.ndarray, grid_origin: np.ndarray, ahead_m: float, voxel: float = VOXEL_SIZE_M) -> np.ndarray:
@@ -278,11 +270,11 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
     if cfg.appearance == "swapped":
         from tgsformer_core.data._appearance import repaint_swapped
 
-        repaint_swapped(room, appearance_rng(seed, split, index))
+        repaint_swapped(room, scene_rng(seed, split, index, APPEARANCE_STREAM))
     elif cfg.appearance == "independent" and cfg.geometry == "v2":  # v3 repaints inside build_room
         from tgsformer_core.data._appearance import repaint_independent
 
-        repaint_independent(room, independent_appearance_rng(seed, split, index), cfg.independent_share)
+        repaint_independent(room, scene_rng(seed, split, index, INDEPENDENT_STREAM), cfg.independent_share)
     return room, rng
 
 
