@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The issue-24 comparison: one checkpoint, embodied protocol, full TGSFormer, on four 8-scene sets
+# The issue-24 comparison: one checkpoint, embodied protocol, full TGSFormer, on five 8-scene sets
 # (the same scenes for every before / after row; see docs/training.md#generalisation-sets):
 #   val8     v2 val scenes 9000-9007, seed 0            (the first 8 of the shipped model's 12 val rooms)
 #   unseen8  --world unseen val scenes 9000-9007, seed 1 (the first 8 of the 10-room unseen split)
@@ -8,6 +8,7 @@
 #   rc8      val8, every class recoloured by the training rule at full strength (p 1, blend 0.8-1, shade offset 0.1, outlines filled; tgsformer_core.data.recoloured_set, seed 1)
 # Only val8 / v3val8 (and, from r17 on, rc8) may choose a run; unseen8 and ua8 only report.
 # usage: benchmarks/eval_generalisation.sh [CHECKPOINT|shipped] [OUT_PREFIX]   (CPU, one thread, nice)
+# A rule over several outputs: python -m tgsformer_core.evaluation.generalisation table NAME=OUT_PREFIX@ALPHA ... --rule ...
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CKPT=${1:-shipped}
@@ -30,22 +31,4 @@ for set in val8:synth2_val8 unseen8:synth2_unseen8 ua8:synth2_unseen_app8 v3val8
     /usr/bin/time -f "$name %e s" nice -n 10 "$PY" -m tgsformer_core.evaluation.evaluate --data "data/$data" "${ck[@]}" \
         --protocol embodied --variants tgsformer --out "$OUT/$name" --no-progress
 done
-"$PY" - "$OUT" <<'EOF'
-import json, sys
-from pathlib import Path
-
-out = Path(sys.argv[1])
-names = ["ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects"]
-print("| set | IoU | " + " | ".join(names) + " | mIoU | mIoU (present classes) | absent |")
-print("|---|" + "---:|" * 14 + "---|")
-for name in ("val8", "unseen8", "ua8", "v3val8", "rc8"):
-    p = out / name / "results.json"
-    if not p.exists():
-        continue
-    g = json.loads(p.read_text())["embodied"]["tgsformer"]["global"]
-    absent = g.get("absent_classes", [])
-    pc = g["per_class"]
-    present = [v for k, v in pc.items() if k not in absent]
-    cells = " | ".join(f"{100 * pc[k]:.2f}" for k in names)
-    print(f"| {name} | {100 * g['iou']:.2f} | {cells} | {100 * g['miou']:.2f} | {100 * sum(present) / len(present):.2f} | {', '.join(absent) or '-'} |")
-EOF
+"$PY" -m tgsformer_core.evaluation.generalisation summary "$OUT"

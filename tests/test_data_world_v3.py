@@ -6,6 +6,8 @@ the one frame of the render test), so they are fast CPU tests."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -117,6 +119,16 @@ def test_v2_independent_keeps_v2_layouts_and_cameras_and_draws_colour_apart_from
 def test_unseen_appearance_is_never_a_training_split(tmp_path):
     with pytest.raises(InputError, match="never used in training"):
         generate_dataset(tmp_path, 1, 1, frames_per_scene=1, config=world_config("unseen_appearance"), progress=False)
+
+
+@pytest.mark.parametrize(
+    ("world", "appearance", "message"),
+    [("v2", "plaid", "v2 takes one of 'class', 'independent', 'swapped', got 'plaid'"), ("v3", "class", "v3 takes 'independent', got 'class'")],
+)
+def test_an_appearance_rule_the_geometry_cannot_take_is_refused(world, appearance, message):
+    cfg = dataclasses.replace(world_config(world, frames_per_scene=1), appearance=appearance)
+    with pytest.raises(InputError, match=message):
+        scene_room_and_poses("val", 0, 0, cfg)
 
 
 def _shape_stats(rooms) -> dict[str, dict[int, int]]:

@@ -65,6 +65,7 @@ import torch
 from PIL import Image
 
 from tgsformer_core.classes import IGNORE_INDEX
+from tgsformer_core.data._appearance import APPEARANCE_RULES, repaint_independent, repaint_swapped
 from tgsformer_core.data._camera import default_intrinsics, grid_fov_mask
 from tgsformer_core.data._formats import (
     LOCAL_DIMS,
@@ -262,18 +263,14 @@ def scene_room(split: str, index: int, seed: int, cfg: SyntheticConfig) -> tuple
         if w.shape != (len(shapes),):
             raise InputError(f"room_shape_weights: expected {len(shapes)} weights, got {cfg.room_shape_weights}")
         shape = shapes[int(rng.choice(len(shapes), p=w / w.sum()))]
-    if cfg.geometry == "v2" and cfg.appearance not in ("class", "swapped", "independent"):
-        raise InputError(f"appearance: world geometry v2 takes 'class', 'swapped' or 'independent', got {cfg.appearance!r}")
+    if cfg.geometry == "v2" and cfg.appearance not in APPEARANCE_RULES:
+        raise InputError(f"appearance: world geometry v2 takes one of {', '.join(map(repr, APPEARANCE_RULES))}, got {cfg.appearance!r}")
     if cfg.geometry == "v3" and cfg.appearance != "independent":
         raise InputError(f"appearance: world geometry v3 takes 'independent', got {cfg.appearance!r}")
     room: Room = build_room(rng, cfg.room_size_xy_m, cfg.room_height_m, shape=shape, variant=cfg.geometry, independent_share=cfg.independent_share)
     if cfg.appearance == "swapped":
-        from tgsformer_core.data._appearance import repaint_swapped
-
         repaint_swapped(room, scene_rng(seed, split, index, APPEARANCE_STREAM))
     elif cfg.appearance == "independent" and cfg.geometry == "v2":  # v3 repaints inside build_room
-        from tgsformer_core.data._appearance import repaint_independent
-
         repaint_independent(room, scene_rng(seed, split, index, INDEPENDENT_STREAM), cfg.independent_share)
     return room, rng
 

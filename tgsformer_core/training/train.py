@@ -872,7 +872,7 @@ def config_from_args(argv: list[str] | None = None) -> tuple[TrainConfig, argpar
         unknown += sorted(f"class_recolour_config.{k}" for k in set(recolour) - {f.name for f in dataclasses.fields(ClassRecolourConfig)})
         if unknown:
             raise InputError(f"{args.config}: not TrainConfig fields: {', '.join(unknown)}")
-        dests = {a.dest for a in parser._actions}
+        dests = set(vars(args))  # every flag's dest: parse_args sets each one (to its default if not given)
         parser.set_defaults(**{k: v for k, v in base.items() if k in dests}, **{FLAG_DEST_PREFIX + k: v for k, v in recolour.items()})
         args = parser.parse_args(argv)
         base_recolour = ClassRecolourConfig(**recolour)
