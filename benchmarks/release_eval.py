@@ -26,7 +26,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from tgsformer_core.classes import CLASS_NAMES
+from tgsformer_core.classes import OCCUPIED_CLASS_NAMES
 from tgsformer_core.evaluation.evaluate import VARIANTS as VAL_VARIANTS
 from tgsformer_core.evaluation.evaluate import EmbodiedTrace, plot_efficiency
 
@@ -104,7 +104,7 @@ def write_efficiency_plot(out: Path, png: Path) -> None:
     plot_efficiency(traces, png)
 
 
-CLASSES = CLASS_NAMES[1:]  # the table columns: every class but empty
+CLASSES = OCCUPIED_CLASS_NAMES  # the table columns: every class but empty
 VARIANT_LABELS = {"no_temporal": "no temporal fusion", "tgsformer_c": "TGSFormer-C (concatenation)", "no_cavf": "no CAVF (DTE, accumulate)", "tgsformer": "TGSFormer (full)"}
 
 

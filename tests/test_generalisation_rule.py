@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from tgsformer_core.classes import OCCUPIED_CLASS_NAMES
 from tgsformer_core.errors import InputError
 from tgsformer_core.evaluation.generalisation import (
-    OCCUPIED_CLASS_NAMES,
     Candidate,
     SelectionRule,
     choose,

@@ -33,6 +33,9 @@ N_CLASSES: int = len(CLASS_NAMES)
 N_OCCUPIED_CLASSES: int = N_CLASSES - 1
 """Number of semantic logits per Gaussian (C - 1 = 11)."""
 
+OCCUPIED_CLASS_NAMES: tuple[str, ...] = CLASS_NAMES[1:]
+"""The classes a metric's ``per_class`` has (labels ``1 .. C-1``: every class but empty)."""
+
 EMPTY: int = 0
 IGNORE_INDEX: int = 255
 

@@ -29,7 +29,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from tgsformer_core.classes import CLASS_NAMES, EMPTY
+from tgsformer_core.classes import OCCUPIED_CLASS_NAMES
 from tgsformer_core.errors import InputError
 
 GENERALISATION_SETS: tuple[str, ...] = ("val8", "unseen8", "ua8", "v3val8", "rc8")
@@ -38,8 +38,6 @@ CHOOSING_SETS: tuple[str, ...] = ("val8", "v3val8", "rc8")
 """The sets whose mean mIoU chooses a run (from r17 on)."""
 IOU_FLOOR_SETS: tuple[str, ...] = ("val8", "v3val8")
 """The sets whose mean IoU an eligible run keeps above the rule's floor."""
-OCCUPIED_CLASS_NAMES: tuple[str, ...] = tuple(n for i, n in enumerate(CLASS_NAMES) if i != EMPTY)
-"""The classes a ``per_class`` table has (every class but empty)."""
 GAP_SETS: tuple[str, str] = ("val8", "ua8")
 """The issue's done-when gap: val mIoU minus unseen_appearance mIoU (reported, never choosing)."""
 
@@ -185,7 +183,7 @@ def choose(candidates: list[Candidate], rule: SelectionRule) -> Decision:
     pick = min(near, key=lambda c: (c.alpha, -c.choosing_miou))
     for c in eligible:
         if c is not pick:
-            reasons[c.name] = f"choosing mean {c.choosing_miou:.2f}, below the pick's" if c not in near else f"within {rule.tie} of the best, larger alpha"
+            reasons[c.name] = f"choosing mean {c.choosing_miou:.2f}, below the pick's" if all(c is not n for n in near) else f"within {rule.tie} of the best, larger alpha"
     taken = pick.choosing_miou > rule.bar
     if not taken:
         reasons[pick.name] = f"choosing mean {pick.choosing_miou:.2f} <= bar {rule.bar:.2f}"
