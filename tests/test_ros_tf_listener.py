@@ -56,13 +56,18 @@ def test_listener_static_latched_and_dynamic_interpolated():
     from tgsformer_core.runtime.tf_tree import TfError
     from tgsformer_ros.tf_buffer import TfListener
 
-    env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(os.getpid() % 90 + 5)))
+    # A domain no other test uses (the others take pid % 90 + 3, + 5, + 7 and the offsets 17 and 29):
+    # a mapper or player left over from an earlier test in a shared domain publishes its own /tf, and
+    # one parent of its for "camera" or "base_link" breaks this chain (seen once in CI as tf_unconnected).
+    domain = str((os.getpid() + 53) % 90 + 5)
+    saved_domain = os.environ.get("ROS_DOMAIN_ID")
+    env = dict(os.environ, ROS_DOMAIN_ID=domain)
     proc = subprocess.Popen([sys.executable, "-c", PUB], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     try:
         assert proc.stdout.readline().strip() == "static sent"
         time.sleep(0.5)
-        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+        os.environ["ROS_DOMAIN_ID"] = domain
         rclpy.init(context=ctx)
         node = rclpy.create_node("tf_test_listener", context=ctx)
         listener = TfListener(node, use_tf2_ros=False)
@@ -73,24 +78,29 @@ def test_listener_static_latched_and_dynamic_interpolated():
         proc.stdin.flush()
         t = 11 * 10**9  # halfway between the two dynamic samples
         deadline = time.monotonic() + 30
-        T = None
+        T, last_error = None, None
         while time.monotonic() < deadline:
             try:
                 T = listener.lookup("map", "camera", t)
                 break
-            except TfError:
+            except TfError as error:
+                last_error = error
                 time.sleep(0.05)
-        assert T is not None, f"no lookup after 30 s ({listener.received} transforms received)"
+        assert T is not None, f"no lookup after 30 s ({listener.received} transforms received): {last_error}"
         h = np.sqrt(0.5)
         # base at (2, 0) with yaw 45 deg; camera 0.5 m ahead of base
         np.testing.assert_allclose(T[:3, 3], [2.0 + 0.5 * h, 0.5 * h, 0.0], atol=1e-9)
         np.testing.assert_allclose(T[:3, :3], [[h, -h, 0], [h, h, 0], [0, 0, 1]], atol=1e-9)
         with pytest.raises(TfError) as e:
             listener.lookup("map", "camera", 13 * 10**9)
-        assert e.value.reason == "tf_extrapolation" and e.value.newer
+        assert e.value.reason == "tf_extrapolation" and e.value.newer, f"{e.value.reason}: {e.value}"
         ex.shutdown()
         node.destroy_node()
     finally:
         proc.kill()
         proc.wait()
         rclpy.try_shutdown(context=ctx)
+        if saved_domain is None:
+            os.environ.pop("ROS_DOMAIN_ID", None)
+        else:
+            os.environ["ROS_DOMAIN_ID"] = saved_domain
