@@ -3,9 +3,10 @@
 A broken, stale or mis-aligned checkpoint fails here: on a room the model never saw (seed 424242
 of the synthetic benchmark's training world, 12 frames), scored like the paper does, it must
 reach what the shipped model measured minus a small margin. Measured on this room (2026-12-23,
-and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2): the shipped model (issue 24's tenth session:
-r1213_a0.25, 0.75 r1112_a0.75 + 0.25 r13_s2) local frustum IoU 51.7 / mIoU 28.0, embodied IoU 58.7 /
-mIoU 33.2; r1112_a0.75 (ninth session) 51.6, 59.3 / 33.7; r911_a0.25 (eighth) 51.1, 59.4 / 33.5;
+and 2026-12-24, 2 threads, 2-core AMD EPYC, AVX2; 2026-12-25 for the first): the shipped model (issue 24's fifteenth
+session: r18_a0.25, 0.75 r1213_a0.25 + 0.25 r18_s2) local frustum IoU 52.6 / mIoU 28.7, embodied IoU
+59.0 / mIoU 34.0; r1213_a0.25 (tenth session, 0.75 r1112_a0.75 + 0.25 r13_s2) local frustum IoU 51.7 /
+mIoU 28.0, embodied IoU 58.7 / mIoU 33.2; r1112_a0.75 (ninth session) 51.6, 59.3 / 33.7; r911_a0.25 (eighth) 51.1, 59.4 / 33.5;
 r89_a0.75 (seventh session:
 r89_a0.75, 0.25 r78_a0.5 + 0.75 r9_s2) local frustum IoU 50.8 / mIoU 27.5, embodied IoU 57.6 / mIoU
 32.5; r78_a0.5 (the same session, replaced before release) 50.1 / 26.8, 58.5 / 34.2; r67_a0.75 (sixth session) 50.7, 58.7 / 32.7; r6_s2 (fifth session, two more sets of 400 fresh
@@ -64,6 +65,6 @@ def test_shipped_checkpoint_maps_a_fresh_room_as_measured(fresh_room):
     local = evaluate_local(model, OccScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     embodied = evaluate_embodied(model, EmbodiedScanNetDataset(fresh_room, "val", image_hw=tuple(cfg.image_hw)), progress=False)
     print("local fov", local["fov"]["iou"], local["fov"]["miou"], "embodied", embodied["global"]["iou"], embodied["global"]["miou"])
-    assert local["fov"]["iou"] >= 0.502, local["fov"]  # measured 0.517 (r1112 0.516, r911 0.511, 9d98537's 0.325)
-    assert embodied["global"]["iou"] >= 0.572, embodied["global"]  # measured 0.587 (r1112 0.593, r911 0.594, c7e2692 0.531)
-    assert embodied["global"]["miou"] >= 0.317, embodied["global"]  # measured 0.332 (r1112 0.337, r911 0.335, c7e2692 0.216)
+    assert local["fov"]["iou"] >= 0.511, local["fov"]  # measured 0.526 (r1213 0.517, r1112 0.516, 9d98537's 0.325)
+    assert embodied["global"]["iou"] >= 0.575, embodied["global"]  # measured 0.590 (r1213 0.587, r1112 0.593, c7e2692 0.531)
+    assert embodied["global"]["miou"] >= 0.325, embodied["global"]  # measured 0.340 (r1213 0.332, r1112 0.337, c7e2692 0.216)
